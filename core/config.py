@@ -1,0 +1,483 @@
+"""Study configuration: read a YAML file, parse its quantities, validate them.
+
+A config (``configs/paper.yaml``, documented in ``configs/README.md``) states
+every quantity with its unit, as a string pint can read: ``"6 mm"``,
+``"134.5 deg"``, ``"1 N*mm/rad"``, ``"1e3 N/m"``. ``load_config`` checks each
+quantity's dimension and converts it to SI floats: lengths [m], angles [rad],
+torsional stiffnesses [N*m/rad], linear stiffnesses [N/m]. Anything wrong is
+reported as one ``ConfigError`` naming the file, the dotted key and the value.
+
+Only the values themselves are checked here (units, signs, ordering). Whether
+a geometry closes or a configuration is reachable is the model's business.
+"""
+from __future__ import annotations
+
+import hashlib
+import math
+import numbers
+import os
+import re
+from dataclasses import dataclass, fields
+from functools import lru_cache
+from pathlib import Path
+from typing import Any, NoReturn
+
+import numpy as np
+import pint
+import yaml
+
+from core.model.design import FingerDesign
+
+#: The one unit registry of the project (pint registries do not mix).
+ureg = pint.UnitRegistry()
+
+
+# --- quantities --------------------------------------------------------------
+@dataclass(frozen=True)
+class Dimension:
+    """A physical dimension: its name, the SI unit values are converted to,
+    and an example shown in error messages."""
+
+    name: str
+    si: str
+    example: str
+
+    def describe(self) -> str:
+        """'a length (e.g. '6 mm')', used in error messages."""
+        article = "an" if self.name[0] in "aeiou" else "a"
+        return f"{article} {self.name} (e.g. '{self.example}')"
+
+
+LENGTH = Dimension("length", "m", "6 mm")
+ANGLE = Dimension("angle", "rad", "134.5 deg")
+TORSIONAL_STIFFNESS = Dimension("torsional stiffness", "N*m/rad", "1 N*mm/rad")
+LINEAR_STIFFNESS = Dimension("linear stiffness", "N/m", "1e3 N/m")
+DIMENSIONS = {d.name: d for d in (LENGTH, ANGLE, TORSIONAL_STIFFNESS, LINEAR_STIFFNESS)}
+
+
+class QuantityError(ValueError):
+    """A value that is not a quantity of the expected dimension.
+
+    ``str(err)`` is the reason alone (e.g. "expected a length (e.g. '6 mm')");
+    ``value`` is the offending input and ``dimension`` the expected one.
+    """
+
+    def __init__(self, reason: str, value: Any, dimension: Dimension):
+        super().__init__(reason)
+        self.value = value
+        self.dimension = dimension
+
+
+def parse_quantity(text: Any, dimension: Dimension | str,
+                   default_unit: str | None = None) -> float:
+    """Parse ``text`` as a quantity of ``dimension`` and return it in SI units.
+
+    ``dimension`` is a ``Dimension`` or its name ("length", "angle",
+    "torsional stiffness", "linear stiffness"); the result is in [m], [rad],
+    [N*m/rad] or [N/m]. A bare number ("0.2" or 0.2) takes ``default_unit``
+    (e.g. "mm"); without one, a bare number is an error. Angles must be
+    angles ("1 N*m" is not a torsional stiffness, "0.5" not an angle).
+    Conversions by a decimal factor are rounded to 15 significant digits so
+    that "20 um" gives 2e-05, not 1.9999999999999998e-05. Raises QuantityError.
+    """
+    dim = DIMENSIONS[dimension] if isinstance(dimension, str) else dimension
+    quantity = _quantity(text, dim)
+    if quantity.unitless:
+        if default_unit is None:
+            raise QuantityError(f"has no unit: expected {dim.describe()}", text, dim)
+        quantity = ureg.Quantity(quantity.magnitude, default_unit)
+    if quantity.to_root_units().units != _root_units(dim.si):
+        raise QuantityError(f"expected {dim.describe()}", text, dim)
+    value = float(quantity.to(dim.si).magnitude)
+    if not math.isfinite(value):
+        raise QuantityError(f"is not finite: expected {dim.describe()}", text, dim)
+    if dim is not ANGLE and quantity.units != ureg.Unit(dim.si):
+        value = float(f"{value:.15g}")
+    return value
+
+
+def _quantity(text: Any, dim: Dimension) -> pint.Quantity:
+    """``text`` (a string or a real number) as a pint quantity with a real magnitude."""
+    if isinstance(text, bool) or not isinstance(text, (str, numbers.Real)):
+        raise QuantityError(f"expected {dim.describe()}", text, dim)
+    if isinstance(text, str) and not text.strip():
+        raise QuantityError(f"is empty: expected {dim.describe()}", text, dim)
+    try:
+        quantity = ureg.Quantity(text)
+    except Exception as exc:  # pint's parser raises many types for bad input
+        reason = " ".join(str(exc).split())
+        raise QuantityError(f"cannot be read ({reason}): expected {dim.describe()}",
+                            text, dim) from None
+    if not isinstance(quantity.magnitude, numbers.Real):
+        raise QuantityError(f"expected {dim.describe()}", text, dim)
+    return quantity
+
+
+@lru_cache(maxsize=None)
+def _root_units(unit: str) -> Any:
+    """The root units of ``unit``; radians are kept, so angles stay distinct."""
+    return ureg.Quantity(1.0, unit).to_root_units().units
+
+
+# --- errors ------------------------------------------------------------------
+_UNSET = object()
+
+
+class ConfigError(Exception):
+    """A config file that cannot be used, reported on one line:
+    ``<file>: <key> = <value>: <message>``.
+
+    ``file`` is the path as given, ``key`` the dotted path of the offending
+    entry (e.g. ``mechanisms.a.stiffness.k_1``; None for file-level errors),
+    ``value`` the value found (None if there is none) and ``message`` the reason.
+    """
+
+    def __init__(self, file: str, key: str | None, message: str, value: Any = _UNSET):
+        self.file = str(file)
+        self.key = key
+        self.message = message
+        self.value = None if value is _UNSET else value
+        self._has_value = value is not _UNSET
+        super().__init__(self._line())
+
+    def _line(self) -> str:
+        if self.key is None:
+            return f"{self.file}: {self.message}"
+        shown = f" = {_short_repr(self.value)}" if self._has_value else ""
+        return f"{self.file}: {self.key}{shown}: {self.message}"
+
+    def __reduce__(self):
+        value = self.value if self._has_value else _UNSET
+        return (ConfigError, (self.file, self.key, self.message, value))
+
+
+def _short_repr(value: Any, limit: int = 60) -> str:
+    text = " ".join(repr(value).split())
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+# --- results -----------------------------------------------------------------
+@dataclass(frozen=True)
+class Sweep:
+    """The commanded actuator lengths rho0 [m] of a study: ``points`` values
+    from ``rho0_start`` to ``rho0_stop``, both included."""
+
+    rho0_start: float
+    rho0_stop: float
+    points: int
+
+    def rho0_grid(self) -> np.ndarray:
+        """The sweep's rho0 values [m], evenly spaced, ends included."""
+        return np.linspace(self.rho0_start, self.rho0_stop, self.points)
+
+
+@dataclass(frozen=True)
+class Drawing:
+    """Dimensions used only to draw the finger: n [m] (Fig. 2b, notes reading 9)."""
+
+    n: float
+
+
+@dataclass(frozen=True)
+class Mechanism:
+    """One mechanism of the study (Fig. 5): the base finger with its overrides."""
+
+    name: str
+    description: str
+    design: FingerDesign
+    drawing: Drawing
+
+
+@dataclass(frozen=True)
+class StudyConfig:
+    """A loaded, validated config. All floats are SI (see the module docstring).
+
+    ``text`` is the file's text and ``sha256`` the hex digest of its bytes.
+    ``resolved`` is the whole config after overrides, every quantity written
+    in SI as a string ("0.006 m"), every mechanism complete; it dumps with
+    ``yaml.safe_dump`` and is itself a valid config giving the same values.
+    """
+
+    path: Path
+    text: str
+    sha256: str
+    resolved: dict
+    finger: FingerDesign
+    mechanisms: dict[str, Mechanism]
+    sweep: Sweep
+    qsm_steps: tuple[float, ...]
+    drawing: Drawing
+
+
+# --- schema ------------------------------------------------------------------
+POSITIVE, NON_NEGATIVE = "positive", "non-negative"
+
+
+@dataclass(frozen=True)
+class _Field:
+    dimension: Dimension
+    bound: str | None = None  # POSITIVE, NON_NEGATIVE or None
+    point: bool = False  # a pair [x, y]
+
+
+_LINKS = ("e", "h", "g", "b", "c", "n", "l_x", "l_y", "d_1", "d_2")
+_SECTIONS: dict[str, dict[str, _Field]] = {
+    "geometry": {**{k: _Field(LENGTH, POSITIVE) for k in _LINKS}, "phi": _Field(ANGLE)},
+    "rest_angles": {k: _Field(ANGLE) for k in ("th_p0", "th_10", "th_20", "th_30", "th_40")},
+    "stiffness": {
+        **{k: _Field(TORSIONAL_STIFFNESS, NON_NEGATIVE) for k in ("k_p", "k_1", "k_2", "k_3", "k_4")},
+        "k_rho": _Field(LINEAR_STIFFNESS, POSITIVE),
+    },
+    "object": {
+        "k_c": _Field(LINEAR_STIFFNESS, NON_NEGATIVE),
+        "k_c_p": _Field(LINEAR_STIFFNESS, NON_NEGATIVE),
+        "k_c_q": _Field(LINEAR_STIFFNESS, NON_NEGATIVE),
+        "p_c": _Field(LENGTH, point=True),
+        "q_c": _Field(LENGTH, point=True),
+    },
+}
+_TOP_KEYS = ("finger", "mechanisms", "sweep", "qsm")
+_SWEEP_KEYS = ("rho0_start", "rho0_stop", "points")
+_NAME = re.compile(r"[A-Za-z0-9_.-]+\Z")
+
+_Values = dict[str, dict[str, Any]]  # section -> key -> SI float or (x, y)
+
+
+# --- loading -----------------------------------------------------------------
+def load_config(path: str | os.PathLike) -> StudyConfig:
+    """Read, parse and validate the study config at ``path``. Raises ConfigError."""
+    file = str(path)
+    data_bytes = _read_bytes(file)
+    text = _decode(data_bytes, file)
+    data = _parse_yaml(text, file)
+    reader = _Reader(file)
+    reader.mapping(data, "", _TOP_KEYS, required=_TOP_KEYS)
+    base = reader.finger(data["finger"], "finger", complete=True, extra=())
+    mechanisms = reader.mechanisms(data["mechanisms"], base)
+    sweep = reader.sweep(data["sweep"])
+    steps = reader.qsm_steps(data["qsm"])
+    return StudyConfig(
+        path=Path(path), text=text, sha256=hashlib.sha256(data_bytes).hexdigest(),
+        resolved=_resolved(base, mechanisms, sweep, steps),
+        finger=_design(base), mechanisms={m.name: m for m, _ in mechanisms},
+        sweep=sweep, qsm_steps=steps, drawing=Drawing(base["geometry"]["n"]),
+    )
+
+
+def _read_bytes(file: str) -> bytes:
+    try:
+        return Path(file).read_bytes()
+    except FileNotFoundError:
+        raise ConfigError(file, None, "no such file") from None
+    except IsADirectoryError:
+        raise ConfigError(file, None, "is a directory, not a config file") from None
+    except OSError as exc:
+        raise ConfigError(file, None, f"cannot be read ({exc.strerror})") from None
+
+
+def _decode(data: bytes, file: str) -> str:
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(file, None, f"is not UTF-8 text (byte {exc.start})") from None
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """A safe YAML loader that refuses a key repeated in one mapping."""
+
+    def construct_mapping(self, node, deep=False):
+        seen = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            if isinstance(key, str):
+                if key in seen:
+                    raise yaml.constructor.ConstructorError(
+                        None, None, f"duplicate key {key!r}", key_node.start_mark)
+                seen.add(key)
+        return super().construct_mapping(node, deep=deep)
+
+
+def _parse_yaml(text: str, file: str) -> Any:
+    """The YAML document in ``text``; syntax errors are reported with their line."""
+    try:
+        return yaml.load(text, Loader=_UniqueKeyLoader)
+    except yaml.MarkedYAMLError as exc:
+        mark = exc.problem_mark or exc.context_mark
+        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark else ""
+        problem = exc.problem or exc.context or "malformed YAML"
+        raise ConfigError(file, None, f"{where}invalid YAML: {problem}") from None
+    except yaml.YAMLError as exc:
+        raise ConfigError(file, None, f"invalid YAML: {' '.join(str(exc).split())}") from None
+
+
+def _join(prefix: str, key: Any) -> str:
+    return f"{prefix}.{key}" if prefix else str(key)
+
+
+class _Reader:
+    """Walks the YAML tree of one file, raising ConfigError at the first bad entry."""
+
+    def __init__(self, file: str):
+        self.file = file
+
+    def fail(self, key: str, message: str, value: Any = _UNSET) -> NoReturn:
+        raise ConfigError(self.file, key or None, message, value)
+
+    def mapping(self, data: Any, key: str, allowed, required=()) -> dict:
+        """Check ``data`` is a mapping of ``allowed`` keys holding all ``required``."""
+        if not isinstance(data, dict):
+            where = "must" if key else "the top level must"
+            self.fail(key, f"{where} be a mapping with keys: {', '.join(allowed)}", data)
+        for name, value in data.items():
+            if name not in allowed:
+                self.fail(_join(key, name),
+                          f"unknown key; allowed here: {', '.join(allowed)}", value)
+        missing = [name for name in required if name not in data]
+        if missing:
+            also = f" (also missing: {', '.join(missing[1:])})" if missing[1:] else ""
+            self.fail(_join(key, missing[0]), f"missing{also}")
+        return data
+
+    # -- quantities --
+    def value(self, raw: Any, key: str, field: _Field) -> Any:
+        """One quantity (or [x, y] pair) in SI units, its bound checked."""
+        if field.point:
+            if not isinstance(raw, list) or len(raw) != 2:
+                self.fail(key, "expected a point [x, y] of two lengths (e.g. [15 mm, 20 mm])", raw)
+            return tuple(self.value(item, f"{key}[{i}]", _Field(field.dimension))
+                         for i, item in enumerate(raw))
+        try:
+            value = parse_quantity(raw, field.dimension)
+        except QuantityError as exc:
+            self.fail(key, str(exc), raw)
+        if field.bound == POSITIVE and not value > 0:
+            self.fail(key, "must be positive", raw)
+        if field.bound == NON_NEGATIVE and value < 0:
+            self.fail(key, "must be positive or zero", raw)
+        return value
+
+    def section(self, data: Any, key: str, name: str, complete: bool) -> dict[str, Any]:
+        """The SI values of one section of a finger (geometry, stiffness, ...)."""
+        spec = _SECTIONS[name]
+        required = ()
+        if complete:
+            required = ("p_c", "q_c") if name == "object" else tuple(spec)
+        self.mapping(data, key, tuple(spec), required)
+        values = {k: self.value(data[k], _join(key, k), spec[k]) for k in spec if k in data}
+        return self.contact_stiffness(values, data, key, complete) if name == "object" else values
+
+    def contact_stiffness(self, values: dict, data: dict, key: str, complete: bool) -> dict:
+        """Replace ``k_c`` by ``k_c_p`` = ``k_c_q`` = k_c; both are then required."""
+        if "k_c" in values:
+            if "k_c_p" in values or "k_c_q" in values:
+                self.fail(_join(key, "k_c"), "give either k_c or k_c_p and k_c_q, not both",
+                          data["k_c"])
+            values["k_c_p"] = values["k_c_q"] = values.pop("k_c")
+        for name in ("k_c_p", "k_c_q"):
+            if complete and name not in values:
+                self.fail(_join(key, "k_c"), "missing (give k_c, or both k_c_p and k_c_q)")
+        return values
+
+    # -- sections --
+    def finger(self, data: Any, key: str, complete: bool, extra) -> _Values:
+        """A finger's values by section; ``complete`` demands every key."""
+        names = tuple(_SECTIONS)
+        self.mapping(data, key, (*extra, *names), required=names if complete else ())
+        return {name: self.section(data[name], _join(key, name), name, complete)
+                for name in names if name in data}
+
+    def mechanisms(self, data: Any, base: _Values) -> list[tuple[Mechanism, _Values]]:
+        """Each mechanism, the base finger with its overrides applied."""
+        if data is None or data == {}:
+            self.fail("mechanisms", "no mechanism given: list at least one", data)
+        if not isinstance(data, dict):
+            self.fail("mechanisms", "must be a mapping of mechanism name to overrides", data)
+        return [self.mechanism(name, over, base) for name, over in data.items()]
+
+    def mechanism(self, name: Any, data: Any, base: _Values) -> tuple[Mechanism, _Values]:
+        key = _join("mechanisms", name)
+        if not isinstance(name, str) or not _NAME.match(name):
+            self.fail(key, "a mechanism name must be a string of letters, digits, "
+                           "'_', '-' or '.' (quote it if needed)", name)
+        overrides = self.finger(data, key, complete=False, extra=("description",))
+        description = data.get("description", "")
+        if not isinstance(description, str):
+            self.fail(_join(key, "description"), "must be a string", description)
+        values = {s: {**base[s], **overrides.get(s, {})} for s in _SECTIONS}
+        mechanism = Mechanism(name, description, _design(values),
+                              Drawing(values["geometry"]["n"]))
+        return mechanism, values
+
+    def sweep(self, data: Any) -> Sweep:
+        """The rho0 sweep: start < stop [m], points >= 2."""
+        self.mapping(data, "sweep", _SWEEP_KEYS, required=_SWEEP_KEYS)
+        length = _Field(LENGTH, POSITIVE)
+        start = self.value(data["rho0_start"], "sweep.rho0_start", length)
+        stop = self.value(data["rho0_stop"], "sweep.rho0_stop", length)
+        if not stop > start:
+            self.fail("sweep.rho0_stop",
+                      f"must be greater than sweep.rho0_start ({data['rho0_start']!r})",
+                      data["rho0_stop"])
+        points = data["points"]
+        if isinstance(points, bool) or not isinstance(points, int):
+            self.fail("sweep.points", "expected a whole number of points (e.g. 201)", points)
+        if points < 2:
+            self.fail("sweep.points", "must be at least 2", points)
+        return Sweep(start, stop, points)
+
+    def qsm_steps(self, data: Any) -> tuple[float, ...]:
+        """The QSM increments of rho0 [m], each positive."""
+        self.mapping(data, "qsm", ("steps",), required=("steps",))
+        steps = data["steps"]
+        if not isinstance(steps, list) or not steps:
+            self.fail("qsm.steps", "expected a non-empty list of lengths (e.g. [0.2 mm, 20 um])",
+                      steps)
+        step = _Field(LENGTH, POSITIVE)
+        return tuple(self.value(s, f"qsm.steps[{i}]", step) for i, s in enumerate(steps))
+
+
+# --- conversions -------------------------------------------------------------
+def _flat(values: _Values) -> dict[str, float]:
+    """Section values as FingerDesign keyword arguments (plus the drawing's n)."""
+    flat = {**values["geometry"], **values["rest_angles"], **values["stiffness"]}
+    obj = values["object"]
+    flat.update(k_c_p=obj["k_c_p"], k_c_q=obj["k_c_q"])
+    flat.update(x_pc=obj["p_c"][0], y_pc=obj["p_c"][1], x_qc=obj["q_c"][0], y_qc=obj["q_c"][1])
+    return flat
+
+
+def _design(values: _Values) -> FingerDesign:
+    flat = _flat(values)
+    return FingerDesign(**{f.name: flat[f.name] for f in fields(FingerDesign)})
+
+
+def _resolved(base: _Values, mechanisms, sweep: Sweep, steps) -> dict:
+    """The whole config in SI, as YAML-ready strings (a valid config itself)."""
+    return {
+        "finger": _render(base),
+        "mechanisms": {m.name: {"description": m.description, **_render(v)}
+                       for m, v in mechanisms},
+        "sweep": {"rho0_start": _si(sweep.rho0_start, LENGTH),
+                  "rho0_stop": _si(sweep.rho0_stop, LENGTH), "points": sweep.points},
+        "qsm": {"steps": [_si(s, LENGTH) for s in steps]},
+    }
+
+
+def _render(values: _Values) -> dict:
+    out = {}
+    for name, spec in _SECTIONS.items():
+        section = values[name]
+        keys = [k for k in spec if k != "k_c"]
+        out[name] = {k: _render_value(section[k], spec[k]) for k in keys}
+    return out
+
+
+def _render_value(value: Any, field: _Field) -> Any:
+    if field.point:
+        return [_si(v, field.dimension) for v in value]
+    return _si(value, field.dimension)
+
+
+def _si(value: float, dim: Dimension) -> str:
+    """``value`` written exactly with its SI unit, e.g. '0.006 m'."""
+    return f"{value!r} {dim.si}"

@@ -1,0 +1,278 @@
+"""Kinemastatic model (Sect. 3.3.2): the exact equilibrium S(psi, rho0) = 0.
+
+Newton's method on the analytic K_M = dS/dpsi with a backtracking line search,
+continued along a sweep of rho0 with the tangent predictor psi + T drho0.
+Contacts follow the rule of Sect. 3.3.1 in one of two modes:
+
+* exact (default): when the rule changes between two sweep points, the rho0
+  where the event function (th_p - th_pc, then th_q - th_qc) crosses zero is
+  located by Illinois regula falsi on the equilibrium path, to ``RHO0_TOL``; the
+  contact switches on there and the event is written as a row of its own;
+* paper: the state used at a step is the rule evaluated at the previous
+  solution ("end-of-step" switching, as the paper's QSM does).
+
+Status codes instead of exceptions inside compiled code; ``core/model/api.py``
+turns them into ``EquilibriumNotFound`` / ``WorkspaceExit``.
+Units: rho0 [m], angles [rad], residual [N*m].
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from .design import I_KRHO, I_L, I_TH10, I_THP0
+from .mechanism import (
+    BOTH_CONTACTS, NO_CONTACT, contact_rule, event_values, fill_kinematics, fill_springs,
+    frozen_l_q, new_workspace,
+)
+from .statics import residual_into
+from .stiffness import stiffness_from_workspace, transmission_from_workspace
+
+OK, NOT_CONVERGED, OUT_OF_WORKSPACE = 0, 1, 2
+RESIDUAL_TOL = 1e-10  # |S|_inf relative to the torque scale k_rho * rho0 * l
+RHO0_TOL = 1e-13  # [m] bracket width at which a contact event is located
+MAX_NEWTON = 60
+
+# Columns of a sweep row.
+C_RHO0, C_THP, C_TH1, C_STATE, C_LQ, C_EVENT, C_ITER, C_RES = range(8)
+N_ROW = 8
+
+
+@njit(cache=True)
+def residual_scale(p, rho0):
+    """Torque scale k_rho * rho0 * l [N*m] against which |S| is judged."""
+    return p[I_KRHO] * abs(rho0) * p[I_L]
+
+
+@njit(cache=True)
+def _max_abs(v):
+    return max(abs(v[0]), abs(v[1]))
+
+
+@njit(cache=True)
+def newton(psi, rho0, p, l_q, ws, S):
+    """Solve S(psi, rho0) = 0 in place from the guess ``psi`` (springs already in ``ws``).
+
+    Returns (status, iterations, |S|_inf [N*m]). ``S`` is scratch.
+    """
+    tol = RESIDUAL_TOL * residual_scale(p, rho0)
+    if not fill_kinematics(psi[0], psi[1], p, l_q, ws):
+        return OUT_OF_WORKSPACE, 0, math.inf
+    residual_into(psi, rho0, ws, S)
+    norm = _max_abs(S)
+    trial = np.empty(2)
+    for it in range(MAX_NEWTON):
+        if norm <= tol:
+            return OK, it, norm
+        K = stiffness_from_workspace(rho0, ws)
+        det = K[0, 0] * K[1, 1] - K[0, 1] * K[1, 0]
+        if det == 0.0 or not math.isfinite(det):
+            return NOT_CONVERGED, it, norm
+        d0 = -(K[1, 1] * S[0] - K[0, 1] * S[1]) / det
+        d1 = -(K[0, 0] * S[1] - K[1, 0] * S[0]) / det
+        step = 1.0
+        accepted = False
+        for _ in range(50):
+            trial[0], trial[1] = psi[0] + step * d0, psi[1] + step * d1
+            if fill_kinematics(trial[0], trial[1], p, l_q, ws):
+                residual_into(trial, rho0, ws, S)
+                new_norm = _max_abs(S)
+                if new_norm < norm or new_norm <= tol:
+                    accepted = True
+                    break
+            step *= 0.5
+        if not accepted:
+            fill_kinematics(psi[0], psi[1], p, l_q, ws)
+            residual_into(psi, rho0, ws, S)
+            lo_ok = fill_kinematics(psi[0] + d0, psi[1] + d1, p, l_q, ws)
+            fill_kinematics(psi[0], psi[1], p, l_q, ws)
+            return (NOT_CONVERGED if lo_ok else OUT_OF_WORKSPACE), it, norm
+        psi[0], psi[1] = trial[0], trial[1]
+        norm = new_norm
+    return (OK if norm <= tol else NOT_CONVERGED), MAX_NEWTON, norm
+
+
+@njit(cache=True)
+def _predict(psi_from, rho0_from, rho0_to, p, l_q, ws, out):
+    """Tangent predictor out = psi_from + T (rho0_to - rho0_from) (falls back to psi_from)."""
+    out[0], out[1] = psi_from[0], psi_from[1]
+    if rho0_to == rho0_from or not fill_kinematics(psi_from[0], psi_from[1], p, l_q, ws):
+        return
+    T = np.empty(2)
+    transmission_from_workspace(rho0_from, ws, T)
+    if math.isfinite(T[0]) and math.isfinite(T[1]):
+        out[0] += T[0] * (rho0_to - rho0_from)
+        out[1] += T[1] * (rho0_to - rho0_from)
+
+
+@njit(cache=True)
+def solve_from(psi_from, rho0_from, rho0_to, p, l_q, ws, S, psi_out):
+    """Equilibrium at rho0_to, continued from the equilibrium (psi_from, rho0_from).
+
+    Tries the tangent predictor, then the plain previous solution, then halves
+    the rho0 increment (up to 2^12 sub-steps). Returns (status, iterations, |S|).
+    """
+    tmp = np.empty(2)
+    total = 0
+    for guess_kind in range(2):
+        if guess_kind == 0:
+            _predict(psi_from, rho0_from, rho0_to, p, l_q, ws, tmp)
+        else:
+            tmp[0], tmp[1] = psi_from[0], psi_from[1]
+        status, it, norm = newton(tmp, rho0_to, p, l_q, ws, S)
+        total += it
+        if status == OK:
+            psi_out[0], psi_out[1] = tmp[0], tmp[1]
+            return OK, total, norm
+    # Sub-stepping: march from rho0_from in n equal increments.
+    n = 2
+    while n <= 4096:
+        cur = psi_from.copy()
+        ok = True
+        for j in range(1, n + 1):
+            r_prev = rho0_from + (rho0_to - rho0_from) * (j - 1) / n
+            r_next = rho0_from + (rho0_to - rho0_from) * j / n
+            _predict(cur, r_prev, r_next, p, l_q, ws, tmp)
+            status, it, norm = newton(tmp, r_next, p, l_q, ws, S)
+            total += it
+            if status != OK:
+                ok = False
+                break
+            cur[0], cur[1] = tmp[0], tmp[1]
+        if ok:
+            psi_out[0], psi_out[1] = cur[0], cur[1]
+            return OK, total, norm
+        if status == OUT_OF_WORKSPACE:
+            return status, total, norm
+        n *= 4
+    return status, total, norm
+
+
+@njit(cache=True)
+def _event_index(state, new_state):
+    """Which event function (0: th_p - th_pc, 1: th_q - th_qc) a state change crosses."""
+    if state == NO_CONTACT or new_state == NO_CONTACT:
+        return 0
+    return 1
+
+
+@njit(cache=True)
+def locate_event(idx, rho_a, psi_a, rho_b, psi_b, p, l_q, ws, S, psi_out):
+    """rho0 in [rho_a, rho_b] where event function ``idx`` crosses 0 on the current
+    equilibrium path (Illinois regula falsi, bracket to RHO0_TOL). Returns (status, rho0*, iterations)."""
+    fa = event_values(psi_a[0], psi_a[1], p)[idx]
+    fb = event_values(psi_b[0], psi_b[1], p)[idx]
+    a, b = rho_a, rho_b
+    pa, pb = psi_a.copy(), psi_b.copy()
+    pc = np.empty(2)
+    iters = 0
+    if fa == 0.0:
+        psi_out[0], psi_out[1] = pa[0], pa[1]
+        return OK, a, 0
+    for _ in range(200):
+        if abs(b - a) <= RHO0_TOL or fb == 0.0:
+            break
+        c = b - fb * (b - a) / (fb - fa)
+        lo, hi = min(a, b), max(a, b)
+        if not (lo < c < hi) or not math.isfinite(c):
+            c = 0.5 * (a + b)
+        # Continue from the bracket end closest to c.
+        if abs(c - b) < abs(c - a):
+            status, it, _ = solve_from(pb, b, c, p, l_q, ws, S, pc)
+        else:
+            status, it, _ = solve_from(pa, a, c, p, l_q, ws, S, pc)
+        iters += it
+        if status != OK:
+            return status, c, iters
+        fc = event_values(pc[0], pc[1], p)[idx]
+        if fc * fb < 0.0:
+            a, fa, pa[0], pa[1] = b, fb, pb[0], pb[1]
+        else:
+            fa *= 0.5
+        b, fb, pb[0], pb[1] = c, fc, pc[0], pc[1]
+    psi_out[0], psi_out[1] = pb[0], pb[1]
+    return OK, b, iters
+
+
+@njit(cache=True)
+def _write_row(out, row, rho0, psi, state, l_q, is_event, iters, res):
+    out[row, C_RHO0], out[row, C_THP], out[row, C_TH1] = rho0, psi[0], psi[1]
+    out[row, C_STATE], out[row, C_LQ], out[row, C_EVENT] = state, l_q, is_event
+    out[row, C_ITER], out[row, C_RES] = iters, res
+
+
+@njit(cache=True)
+def sweep(rho0s, p, psi_start, state0, l_q0, exact, out):
+    """KSM along the rho0 grid ``rho0s`` [m] (monotonic).
+
+    ``psi_start`` is the initial guess (the rest configuration for an open
+    finger); the first point is reached by continuation from the unloaded
+    actuator length there. Rows (see C_*) go into ``out``, which needs
+    len(rho0s) + 2 * max_events rows. Returns (rows written, status, index of the
+    failing grid point or -1, rho0 of the failure).
+    """
+    ws = new_workspace()
+    S = np.empty(2)
+    psi = np.empty(2)
+    prev = psi_start.copy()
+    state, l_q = state0, l_q0
+    fill_springs(p, state, ws)
+    if not fill_kinematics(prev[0], prev[1], p, l_q, ws):
+        return 0, OUT_OF_WORKSPACE, 0, rho0s[0]
+    # Start from the equilibrium at the unloaded actuator length rho(psi_start),
+    # then continue in rho0 to the first grid point.
+    prev_rho0 = ws[3][0]
+    status, _, _ = newton(prev, prev_rho0, p, l_q, ws, S)
+    if status != OK:
+        prev[0], prev[1] = psi_start[0], psi_start[1]
+    row = 0
+    max_rows = out.shape[0]
+    for k in range(rho0s.shape[0]):
+        r0 = rho0s[k]
+        if not exact and k > 0:
+            new_state = contact_rule(prev[0], prev[1], p)
+            if new_state != state:
+                if new_state == BOTH_CONTACTS:
+                    l_q = frozen_l_q(prev[0], prev[1], p)
+                state = new_state
+                fill_springs(p, state, ws)
+        status, iters, res = solve_from(prev, prev_rho0, r0, p, l_q, ws, S, psi)
+        if status != OK:
+            return row, status, k, r0
+        if exact:
+            for _ in range(8):
+                new_state = contact_rule(psi[0], psi[1], p)
+                if new_state == state:
+                    break
+                idx = _event_index(state, new_state)
+                ev = np.empty(2)
+                status, ev_rho0, it = locate_event(idx, prev_rho0, prev, r0, psi, p, l_q, ws, S, ev)
+                if status != OK:
+                    return row, status, k, ev_rho0
+                # The state just past the crossing; the rule is checked again below.
+                if idx == 0:
+                    target = NO_CONTACT if state != NO_CONTACT else 1
+                else:
+                    target = BOTH_CONTACTS if state == 1 else 1
+                if target == BOTH_CONTACTS:
+                    l_q = frozen_l_q(ev[0], ev[1], p)
+                state = target
+                fill_springs(p, state, ws)
+                fill_kinematics(ev[0], ev[1], p, l_q, ws)
+                residual_into(ev, ev_rho0, ws, S)
+                if row < max_rows:
+                    _write_row(out, row, ev_rho0, ev, state, l_q, 1.0, it, _max_abs(S))
+                row += 1
+                prev[0], prev[1] = ev[0], ev[1]
+                prev_rho0 = ev_rho0
+                status, iters, res = solve_from(prev, prev_rho0, r0, p, l_q, ws, S, psi)
+                if status != OK:
+                    return row, status, k, r0
+        if row < max_rows:
+            _write_row(out, row, r0, psi, state, l_q, 0.0, iters, res)
+        row += 1
+        prev[0], prev[1] = psi[0], psi[1]
+        prev_rho0 = r0
+    return row, OK, -1, 0.0

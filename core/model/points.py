@@ -1,0 +1,98 @@
+"""Everything a sweep row implies: the derived quantities written to datasets.
+
+A row (``ksm.C_*``) holds rho0, psi, the contact state and l_q; ``evaluate``
+returns the derived columns ``DERIVED_COLUMNS`` (SI units, listed with them).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from .design import I_KRHO
+from .ksm import C_LQ, C_RHO0, C_STATE, C_TH1, C_THP
+from .mechanism import event_values, fill_kinematics, fill_springs, new_workspace
+from .qg2011 import distal_angle, second_contact_angle
+from .statics import ejection_normal_forces, local_contact_forces, residual_into
+from .stiffness import (
+    actuator_stiffness, contact_stiffness_split, dependent_joint_stiffness, joint_stiffness,
+    stiffness_from_workspace, transmission_from_workspace,
+)
+
+# name -> unit, in column order of ``evaluate``'s output.
+DERIVED_COLUMNS = {
+    "rho": "m", "theta_2": "rad", "theta_3": "rad", "theta_4": "rad", "theta_q": "rad",
+    "theta_qc": "rad", "tau_rho": "N", "x_p": "m", "y_p": "m", "x_q": "m", "y_q": "m",
+    "f_tp": "N", "f_np": "N", "f_tq": "N", "f_nq": "N",
+    "margin_p": "N", "margin_q": "N", "event_p": "rad", "event_q": "rad",
+    "S_p": "N*m", "S_1": "N*m", "K_M_pp": "N*m/rad", "K_M_p1": "N*m/rad", "K_M_11": "N*m/rad",
+    "T_p": "rad/m", "T_1": "rad/m",
+}
+N_DERIVED = len(DERIVED_COLUMNS)
+
+
+@njit(cache=True)
+def evaluate(rows, p):
+    """Derived quantities for each row [see DERIVED_COLUMNS]; NaN where not defined
+    (outside the workspace; a contact's margin while it is not established).
+
+    margin_i = -f_ni from Eq. (22): the compressive normal force the equilibrium
+    needs at contact i; negative means the contact would be lost (ejection).
+    """
+    n = rows.shape[0]
+    out = np.full((n, N_DERIVED), np.nan)
+    ws = new_workspace()
+    psi = np.empty(2)
+    S = np.empty(2)
+    f_t = np.empty(2)
+    f_n = np.empty(2)
+    T = np.empty(2)
+    for r in range(n):
+        rho0, state, l_q = rows[r, C_RHO0], int(rows[r, C_STATE]), rows[r, C_LQ]
+        psi[0], psi[1] = rows[r, C_THP], rows[r, C_TH1]
+        fill_springs(p, state, ws)
+        if not fill_kinematics(psi[0], psi[1], p, l_q, ws):
+            continue
+        lam, rho, x = ws[0], ws[3], ws[6]
+        o = out[r]
+        o[0], o[1], o[2], o[3] = rho[0], lam[0], lam[1], lam[2]
+        o[4] = distal_angle(lam[0], p)
+        o[5] = second_contact_angle(psi[0], p)
+        o[6] = p[I_KRHO] * (rho[0] - rho0)
+        o[7], o[8], o[9], o[10] = x[0, 0], x[0, 1], x[1, 0], x[1, 1]
+        local_contact_forces(ws, f_t, f_n)
+        o[11], o[12], o[13], o[14] = f_t[0], f_n[0], f_t[1], f_n[1]
+        if state >= 1:
+            fnp, fnq = ejection_normal_forces(psi[0], psi[1], rho0, p, state, l_q)
+            o[15] = -fnp
+            if state >= 2:
+                o[16] = -fnq
+        o[17], o[18] = event_values(psi[0], psi[1], p)
+        residual_into(psi, rho0, ws, S)
+        o[19], o[20] = S[0], S[1]
+        K = stiffness_from_workspace(rho0, ws)
+        o[21], o[22], o[23] = K[0, 0], K[0, 1], K[1, 1]
+        transmission_from_workspace(rho0, ws, T)
+        o[24], o[25] = T[0], T[1]
+    return out
+
+
+@njit(cache=True)
+def stiffness_terms_rows(rows, p):
+    """(n, 5, 2, 2) array of K_psi, K_l, K_rho, K_Et, K_En [N*m/rad] for each row."""
+    n = rows.shape[0]
+    out = np.full((n, 5, 2, 2), np.nan)
+    ws = new_workspace()
+    for r in range(n):
+        rho0, state, l_q = rows[r, C_RHO0], int(rows[r, C_STATE]), rows[r, C_LQ]
+        fill_springs(p, state, ws)
+        if not fill_kinematics(rows[r, C_THP], rows[r, C_TH1], p, l_q, ws):
+            continue
+        Kt, Kn = contact_stiffness_split(ws)
+        out[r, 0] = joint_stiffness(ws)
+        out[r, 1] = dependent_joint_stiffness(ws)
+        out[r, 2] = actuator_stiffness(rho0, ws)
+        out[r, 3] = Kt
+        out[r, 4] = Kn
+    return out

@@ -1,0 +1,419 @@
+"""Everything specific to the paper's 2-DOF finger (Sects. 3.1-3.2.3).
+
+This is the only module that knows the finger's geometry. It provides, at a
+configuration psi = (th_p, th_1), the quantities the general formulation of
+Section 2 needs (``core/model/statics.py``, ``stiffness.py``):
+
+* dependent joints lambda = (th_2, th_3, th_4), G = d lambda / d psi and its
+  second derivatives (four-bar, Eqs. 12-13);
+* the actuated coordinate rho, H = d rho / d psi and d2 rho / d psi2 (Eqs. 14-15);
+* the contact points x_p, x_q, their Jacobians and second derivatives, and the
+  angle of each phalanx's local frame (Eqs. 16-18);
+* the contact rule of Sect. 3.3.1 and the event functions it is made of.
+
+Another finger is added as another module with the same functions, bound in
+``core/model/mechanism.py``; the solvers do not change.
+
+Units: lengths [m], angles [rad]. ``p`` is the design vector of ``design.py``.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from .design import (
+    I_A, I_ALPHA, I_B, I_BETA, I_C, I_D, I_D1, I_E, I_G, I_GAMMA, I_K1, I_K2,
+    I_K3, I_K4, I_KCP, I_KCQ, I_KP, I_KRHO, I_L, I_LP, I_M, I_PHI, I_R1, I_TH10,
+    I_TH20, I_TH30, I_TH40, I_THP0, I_THPC, I_XPC, I_XQC, I_YPC, I_YQC,
+)
+
+N_PSI = 2  # generalized coordinates psi = (th_p, th_1)
+N_LAM = 3  # dependent four-bar joints lambda = (th_2, th_3, th_4)
+N_ACT = 1  # actuated coordinates: rho
+N_CONTACT = 2  # contact p (first phalanx), contact q (second phalanx)
+
+# Contact states of Sect. 3.3.1.
+NO_CONTACT, FIRST_CONTACT, BOTH_CONTACTS = 0, 1, 2
+
+# Workspace tuple layout (see ``new_workspace``).
+W_LAM, W_G, W_DG, W_RHO, W_H, W_DH, W_X, W_J, W_DJ, W_FRAME, W_DFRAME = range(11)
+W_KPSI, W_PSI0, W_KLAM, W_LAM0, W_KACT, W_KCON, W_ANCHOR = range(11, 18)
+
+
+# --------------------------------------------------------------------------
+# Four-bar linkage (Sect. 3.2.1)
+# --------------------------------------------------------------------------
+@njit(cache=True)
+def diagonal_length(th_1, p):
+    """Diagonal r = sqrt(a^2 + d^2 - 2 a d cos th_1) of the four-bar [m] (Sect. 3.2.1)."""
+    a, d = p[I_A], p[I_D]
+    return math.sqrt(a * a + d * d - 2.0 * a * d * math.cos(th_1))
+
+
+@njit(cache=True)
+def four_bar_workspace(p):
+    """Range (th_1_min, th_1_max) [rad] where Eq. (12) holds.
+
+    Eq. (12) needs both triangles (a, d, r) and (b, c, r) to exist:
+    max(|c - b|, |a - d|) <= r <= min(b + c, a + d). The paper prints
+    0.9818 <= th_1 <= 1.8177; the stated lengths give about 0.922..1.797
+    (reading 7 of ``shared/notes/reading-the-paper.md``).
+    """
+    a, b, c, d = p[I_A], p[I_B], p[I_C], p[I_D]
+    r_lo = max(abs(c - b), abs(a - d))
+    r_hi = min(b + c, a + d)
+    lo = math.acos(min(1.0, max(-1.0, (a * a + d * d - r_lo * r_lo) / (2.0 * a * d))))
+    hi = math.acos(min(1.0, max(-1.0, (a * a + d * d - r_hi * r_hi) / (2.0 * a * d))))
+    return lo, hi
+
+
+@njit(cache=True)
+def four_bar(th_1, p):
+    """Dependent angles (th_2, th_3, th_4) [rad] of the four-bar, Eq. (12).
+
+    Valid inside ``four_bar_workspace``; NaN outside (acos of |x| > 1).
+    """
+    a, b, c, d = p[I_A], p[I_B], p[I_C], p[I_D]
+    r = diagonal_length(th_1, p)
+    th_2 = math.acos((r * r + a * a - d * d) / (2 * a * r)) + math.acos((b * b + r * r - c * c) / (2 * b * r))
+    th_3 = math.acos((b * b + c * c - r * r) / (2 * b * c))
+    th_4 = math.acos((r * r + c * c - b * b) / (2 * c * r)) + math.acos((d * d + r * r - a * a) / (2 * d * r))
+    return th_2, th_3, th_4
+
+
+@njit(cache=True)
+def loop_matrices(th_1, th_2, th_3, p):
+    """S_psi (3x2) and S_lambda (3x3) of the instantaneous loop constraint, Eq. (13) [m, 1]."""
+    a, b, c = p[I_A], p[I_B], p[I_C]
+    s1, c1 = math.sin(th_1), math.cos(th_1)
+    s12, c12 = math.sin(th_1 + th_2), math.cos(th_1 + th_2)
+    s123, c123 = math.sin(th_1 + th_2 + th_3), math.cos(th_1 + th_2 + th_3)
+    S_psi = np.zeros((3, 2))
+    S_psi[0, 1] = -a * s1 + b * s12 - c * s123
+    S_psi[1, 1] = a * c1 - b * c12 + c * c123
+    S_psi[2, 1] = 1.0
+    S_lam = np.array([
+        [b * s12 - c * s123, -c * s123, 0.0],
+        [-b * c12 + c * c123, c * c123, 0.0],
+        [1.0, 1.0, 1.0],
+    ])
+    return S_psi, S_lam
+
+
+@njit(cache=True, error_model="numpy")
+def four_bar_jacobian(th_1, th_2, th_3, p):
+    """d(th_2, th_3, th_4)/d th_1 [1] from G = -S_lambda^-1 S_psi, Eq. (13).
+
+    Solved by Cramer's rule on the two position rows, then the angle-sum row.
+    (The column of G for th_p is zero: the four-bar does not depend on th_p.)
+    """
+    a, b, c = p[I_A], p[I_B], p[I_C]
+    s1, c1 = math.sin(th_1), math.cos(th_1)
+    s12, c12 = math.sin(th_1 + th_2), math.cos(th_1 + th_2)
+    s123, c123 = math.sin(th_1 + th_2 + th_3), math.cos(th_1 + th_2 + th_3)
+    m11, m12 = b * s12 - c * s123, -c * s123
+    m21, m22 = -b * c12 + c * c123, c * c123
+    r1 = -(-a * s1 + b * s12 - c * s123)
+    r2 = -(a * c1 - b * c12 + c * c123)
+    det = m11 * m22 - m12 * m21
+    g2 = (r1 * m22 - m12 * r2) / det
+    g3 = (m11 * r2 - m21 * r1) / det
+    return g2, g3, -1.0 - g2 - g3
+
+
+@njit(cache=True)
+def eta(th_2, th_3, p):
+    """eta = d th_q / d th_1 = (a sin(th_2 + th_3) - b sin th_3) / (b sin th_3) [1], Sect. 3.2.3 (after Eq. 18)."""
+    a, b = p[I_A], p[I_B]
+    return (a * math.sin(th_2 + th_3) - b * math.sin(th_3)) / (b * math.sin(th_3))
+
+
+@njit(cache=True, error_model="numpy")
+def _acos_chain(u, du, ddu):
+    """First and second derivative of acos(u(x)) from u, u', u''.
+
+    Infinite at |u| = 1 (a workspace boundary); ``error_model="numpy"`` makes
+    that an inf for ``fill_kinematics`` to reject instead of an exception."""
+    w = 1.0 - u * u
+    sw = math.sqrt(w)
+    return -du / sw, -ddu / sw - u * du * du / (w * sw)
+
+
+@njit(cache=True)
+def _ratio_terms(r, dr, ddr, X, K):
+    """u = r/(2X) + K/(2X r) with its x-derivatives, given r(x), r', r''."""
+    u = r / (2 * X) + K / (2 * X * r)
+    u_r = 1 / (2 * X) - K / (2 * X * r * r)
+    u_rr = K / (X * r * r * r)
+    return u, u_r * dr, u_rr * dr * dr + u_r * ddr
+
+
+@njit(cache=True)
+def four_bar_derivatives(th_1, p):
+    """First and second derivatives of (th_2, th_3, th_4) w.r.t. th_1 [1, 1/rad].
+
+    Obtained by the chain rule on the closed form Eq. (12) through the diagonal
+    r(th_1); the first derivatives equal Eq. (13)'s G (tested). The second
+    derivatives feed K_l (Eq. 23) and the Jacobian of x_q.
+    """
+    a, b, c, d = p[I_A], p[I_B], p[I_C], p[I_D]
+    r = diagonal_length(th_1, p)
+    dr = a * d * math.sin(th_1) / r
+    ddr = (a * d * math.cos(th_1) - dr * dr) / r
+    uA = _ratio_terms(r, dr, ddr, a, a * a - d * d)
+    uB = _ratio_terms(r, dr, ddr, b, b * b - c * c)
+    uD = _ratio_terms(r, dr, ddr, c, c * c - b * b)
+    uE = _ratio_terms(r, dr, ddr, d, d * d - a * a)
+    uC = ((b * b + c * c - r * r) / (2 * b * c), -r * dr / (b * c), -(dr * dr + r * ddr) / (b * c))
+    A1, A2 = _acos_chain(uA[0], uA[1], uA[2])
+    B1, B2 = _acos_chain(uB[0], uB[1], uB[2])
+    C1, C2 = _acos_chain(uC[0], uC[1], uC[2])
+    D1, D2 = _acos_chain(uD[0], uD[1], uD[2])
+    E1, E2 = _acos_chain(uE[0], uE[1], uE[2])
+    return (A1 + B1, C1, D1 + E1), (A2 + B2, C2, D2 + E2)
+
+
+@njit(cache=True)
+def distal_angle(th_2, p):
+    """th_q = th_2 + phi - pi [rad], Sect. 3.2: the second phalanx relative to the first."""
+    return th_2 + p[I_PHI] - math.pi
+
+
+# --------------------------------------------------------------------------
+# Actuation loop (Sect. 3.2.2)
+# --------------------------------------------------------------------------
+@njit(cache=True)
+def _actuator_terms(th_p, th_1, p):
+    """rho^2 and its first and second partial derivatives w.r.t. (th_p, th_1)."""
+    r1, d1, l = p[I_R1], p[I_D1], p[I_L]
+    tp = th_p - p[I_ALPHA] + p[I_GAMMA]  # th'_p
+    t1 = th_1 - p[I_BETA]  # th'_1
+    cp, sp = math.cos(tp), math.sin(tp)
+    c1, s1 = math.cos(t1), math.sin(t1)
+    cd, sd = math.cos(tp - t1), math.sin(tp - t1)
+    q = r1 * r1 + d1 * d1 + l * l + 2 * d1 * r1 * c1 - 2 * r1 * l * cp - 2 * d1 * l * cd
+    q_p = 2 * r1 * l * sp + 2 * d1 * l * sd
+    q_1 = -2 * d1 * r1 * s1 - 2 * d1 * l * sd
+    q_pp = 2 * r1 * l * cp + 2 * d1 * l * cd
+    q_p1 = -2 * d1 * l * cd
+    q_11 = -2 * d1 * r1 * c1 + 2 * d1 * l * cd
+    return q, q_p, q_1, q_pp, q_p1, q_11
+
+
+@njit(cache=True)
+def actuator_length(th_p, th_1, p):
+    """Actuated coordinate rho(th_p, th_1) [m], Eq. (14).
+
+    rho = sqrt(r_1^2 + d_1^2 + l^2 + 2 d_1 r_1 cos th'_1 - 2 r_1 l cos th'_p
+               - 2 d_1 l cos(th'_p - th'_1)), th'_p = th_p - alpha + gamma,
+    th'_1 = th_1 - beta.
+    """
+    return math.sqrt(_actuator_terms(th_p, th_1, p)[0])
+
+
+@njit(cache=True)
+def actuator_jacobian(th_p, th_1, p):
+    """H^T = (d rho/d th_p, d rho/d th_1) [m/rad], Eq. (15)."""
+    r1, d1, l = p[I_R1], p[I_D1], p[I_L]
+    tp = th_p - p[I_ALPHA] + p[I_GAMMA]
+    t1 = th_1 - p[I_BETA]
+    rho = actuator_length(th_p, th_1, p)
+    h_p = l / rho * (r1 * math.sin(tp) + d1 * math.sin(tp - t1))
+    h_1 = -d1 / rho * (r1 * math.sin(t1) + l * math.sin(tp - t1))
+    return h_p, h_1
+
+
+@njit(cache=True)
+def actuator_hessian(th_p, th_1, p):
+    """d2 rho / d psi2 [m/rad^2] (needed by K_rho, Eq. 25): rho_ij = q_ij/(2 rho) - rho_i rho_j / rho, q = rho^2."""
+    q, q_p, q_1, q_pp, q_p1, q_11 = _actuator_terms(th_p, th_1, p)
+    rho = math.sqrt(q)
+    h_p, h_1 = q_p / (2 * rho), q_1 / (2 * rho)
+    return (q_pp / (2 * rho) - h_p * h_p / rho,
+            q_p1 / (2 * rho) - h_p * h_1 / rho,
+            q_11 / (2 * rho) - h_1 * h_1 / rho)
+
+
+# --------------------------------------------------------------------------
+# Contact points (Sect. 3.2.3)
+# --------------------------------------------------------------------------
+@njit(cache=True)
+def first_contact_angle(p):
+    """th_pc = atan2(y_pc, x_pc) [rad], Sect. 3.2.3."""
+    return p[I_THPC]
+
+
+@njit(cache=True)
+def second_contact_angle(th_p, p):
+    """th_qc(th_p) [rad], relative to the first phalanx (reading 4 of the notes):
+    atan2(y_qc - m sin th_p, x_qc - m cos th_p) - th_p.
+
+    The printed formula omits ``- th_p`` (it gives the absolute direction),
+    while th_q and x_q in Eq. (16) are relative. Recorded in the errata.
+    """
+    m = p[I_M]
+    return math.atan2(p[I_YQC] - m * math.sin(th_p), p[I_XQC] - m * math.cos(th_p)) - th_p
+
+
+@njit(cache=True)
+def second_contact_distance(th_p, p):
+    """l_q = |q_c - m (cos th_p, sin th_p)| [m], Sect. 3.2.3, evaluated at th_p = th_p^q."""
+    m = p[I_M]
+    return math.hypot(p[I_XQC] - m * math.cos(th_p), p[I_YQC] - m * math.sin(th_p))
+
+
+@njit(cache=True)
+def contact_points(th_p, th_q, p, l_q):
+    """x_p = l_p (c_p, s_p), x_q = m (c_p, s_p) + l_q (c_pq, s_pq) [m], Eq. (16)."""
+    l_p, m = p[I_LP], p[I_M]
+    cp, sp = math.cos(th_p), math.sin(th_p)
+    cpq, spq = math.cos(th_p + th_q), math.sin(th_p + th_q)
+    return l_p * cp, l_p * sp, m * cp + l_q * cpq, m * sp + l_q * spq
+
+
+@njit(cache=True)
+def local_frame(angle):
+    """Rotation Q_i from the base frame to a phalanx's frame (t^i, n^i), Eq. (17)."""
+    c, s = math.cos(angle), math.sin(angle)
+    return np.array([[c, s], [-s, c]])
+
+
+@njit(cache=True)
+def local_jacobians(th_p, th_q, eta_, p, l_q):
+    """J_p^p and J_q^q [m/rad], Eq. (18): rows (tangential, normal), columns (th_p, th_1).
+
+    J_p^p = [[0, 0], [l_p, 0]],  J_q^q = [[m s_q, 0], [m c_q + l_q, l_q eta]].
+    """
+    l_p, m = p[I_LP], p[I_M]
+    Jp = np.array([[0.0, 0.0], [l_p, 0.0]])
+    Jq = np.array([[m * math.sin(th_q), 0.0], [m * math.cos(th_q) + l_q, l_q * eta_]])
+    return Jp, Jq
+
+
+# --------------------------------------------------------------------------
+# Contact rule of Sect. 3.3.1 and its event functions
+# --------------------------------------------------------------------------
+@njit(cache=True)
+def wrap_angle(x):
+    """x wrapped into (-pi, pi] [rad]."""
+    return math.atan2(math.sin(x), math.cos(x))
+
+
+@njit(cache=True)
+def event_values(th_p, th_1, p):
+    """(th_p - th_pc, th_q - th_qc(th_p)) [rad]: a contact is reached where its value crosses 0."""
+    th_2 = four_bar(th_1, p)[0]
+    th_q = distal_angle(th_2, p)
+    return th_p - p[I_THPC], wrap_angle(th_q - second_contact_angle(th_p, p))
+
+
+@njit(cache=True)
+def contact_rule(th_p, th_1, p):
+    """Contact state of Sect. 3.3.1 at psi: 0 if th_p < th_pc; else 2 if th_q >= th_qc, else 1."""
+    e_p, e_q = event_values(th_p, th_1, p)
+    if e_p < 0.0:
+        return NO_CONTACT
+    if e_q < 0.0:
+        return FIRST_CONTACT
+    return BOTH_CONTACTS
+
+
+@njit(cache=True)
+def frozen_l_q(th_p, th_1, p):
+    """l_q to freeze when the second contact is established at (th_p, th_1) [m] (reading 5)."""
+    return second_contact_distance(th_p, p)
+
+
+# --------------------------------------------------------------------------
+# What the general formulation needs, filled into a preallocated workspace
+# --------------------------------------------------------------------------
+@njit(cache=True)
+def new_workspace():
+    """Preallocated arrays for one configuration (shapes in brackets).
+
+    lam [N_LAM], G [N_LAM, N_PSI], dG [N_LAM, N_PSI, N_PSI], rho [N_ACT],
+    H [N_ACT, N_PSI], dH [N_ACT, N_PSI, N_PSI], x [N_CONTACT, 2],
+    J [N_CONTACT, 2, N_PSI], dJ [N_CONTACT, 2, N_PSI, N_PSI], frame [N_CONTACT]
+    (angle of each contact's tangent t^i), dframe [N_CONTACT, N_PSI];
+    then the springs: k_psi, psi0 [N_PSI], k_lam, lam0 [N_LAM], k_act [N_ACT],
+    k_contact [N_CONTACT] (object stiffness, 0 when not established),
+    anchor [N_CONTACT, 2] (p_c, q_c).
+    """
+    return (
+        np.zeros(N_LAM), np.zeros((N_LAM, N_PSI)), np.zeros((N_LAM, N_PSI, N_PSI)),
+        np.zeros(N_ACT), np.zeros((N_ACT, N_PSI)), np.zeros((N_ACT, N_PSI, N_PSI)),
+        np.zeros((N_CONTACT, 2)), np.zeros((N_CONTACT, 2, N_PSI)),
+        np.zeros((N_CONTACT, 2, N_PSI, N_PSI)), np.zeros(N_CONTACT), np.zeros((N_CONTACT, N_PSI)),
+        np.zeros(N_PSI), np.zeros(N_PSI), np.zeros(N_LAM), np.zeros(N_LAM), np.zeros(N_ACT),
+        np.zeros(N_CONTACT), np.zeros((N_CONTACT, 2)),
+    )
+
+
+@njit(cache=True)
+def fill_springs(p, state, ws):
+    """Joint, actuator and object stiffnesses and rest values into ``ws``.
+
+    Torsional [N*m/rad], linear [N/m], rest angles [rad], anchors [m]. The object
+    stiffness of a contact is k_c once it is established and 0 before (Sect. 3.3.1).
+    """
+    k_psi, psi0, k_lam, lam0, k_act, k_con, anchor = ws[11], ws[12], ws[13], ws[14], ws[15], ws[16], ws[17]
+    k_psi[0], k_psi[1] = p[I_KP], p[I_K1]
+    psi0[0], psi0[1] = p[I_THP0], p[I_TH10]
+    k_lam[0], k_lam[1], k_lam[2] = p[I_K2], p[I_K3], p[I_K4]
+    lam0[0], lam0[1], lam0[2] = p[I_TH20], p[I_TH30], p[I_TH40]
+    k_act[0] = p[I_KRHO]
+    k_con[0] = p[I_KCP] if state >= FIRST_CONTACT else 0.0
+    k_con[1] = p[I_KCQ] if state >= BOTH_CONTACTS else 0.0
+    anchor[0, 0], anchor[0, 1] = p[I_XPC], p[I_YPC]
+    anchor[1, 0], anchor[1, 1] = p[I_XQC], p[I_YQC]
+
+
+@njit(cache=True)
+def fill_kinematics(th_p, th_1, p, l_q, ws):
+    """Fill the kinematic arrays of ``ws`` at psi = (th_p, th_1) [rad].
+
+    Returns False (and fills nothing) when th_1 is outside the four-bar
+    workspace, where Eq. (12) has no solution.
+    """
+    lo, hi = four_bar_workspace(p)
+    if not (lo < th_1 < hi):
+        return False
+    lam, G, dG, rho, H, dH, x, J, dJ, frame, dframe = ws[0], ws[1], ws[2], ws[3], ws[4], ws[5], ws[6], ws[7], ws[8], ws[9], ws[10]
+    th_2, th_3, th_4 = four_bar(th_1, p)
+    lam[0], lam[1], lam[2] = th_2, th_3, th_4
+    g = four_bar_jacobian(th_1, th_2, th_3, p)
+    dg = four_bar_derivatives(th_1, p)[1]
+    if not (math.isfinite(g[0]) and math.isfinite(g[1]) and math.isfinite(dg[0])
+            and math.isfinite(dg[1]) and math.isfinite(dg[2])):
+        return False  # on the workspace boundary to round-off: the linkage is singular
+    for k in range(N_LAM):
+        G[k, 0], G[k, 1] = 0.0, g[k]
+        dG[k, 0, 0], dG[k, 0, 1], dG[k, 1, 0] = 0.0, 0.0, 0.0
+        dG[k, 1, 1] = dg[k]
+    rho[0] = actuator_length(th_p, th_1, p)
+    H[0, 0], H[0, 1] = actuator_jacobian(th_p, th_1, p)
+    h_pp, h_p1, h_11 = actuator_hessian(th_p, th_1, p)
+    dH[0, 0, 0], dH[0, 0, 1], dH[0, 1, 0], dH[0, 1, 1] = h_pp, h_p1, h_p1, h_11
+    # Contact points, Eq. (16), and their derivatives (psi = (th_p, th_1)).
+    th_q = distal_angle(th_2, p)
+    eta_, deta = g[0], dg[0]
+    l_p, m = p[I_LP], p[I_M]
+    cp, sp = math.cos(th_p), math.sin(th_p)
+    cs, ss = math.cos(th_p + th_q), math.sin(th_p + th_q)
+    x[0, 0], x[0, 1], x[1, 0], x[1, 1] = contact_points(th_p, th_q, p, l_q)
+    J[0, 0, 0], J[0, 1, 0], J[0, 0, 1], J[0, 1, 1] = -l_p * sp, l_p * cp, 0.0, 0.0
+    J[1, 0, 0], J[1, 1, 0] = -m * sp - l_q * ss, m * cp + l_q * cs
+    J[1, 0, 1], J[1, 1, 1] = -l_q * eta_ * ss, l_q * eta_ * cs
+    dJ[0, :, :, :] = 0.0
+    dJ[0, 0, 0, 0], dJ[0, 1, 0, 0] = -l_p * cp, -l_p * sp
+    dJ[1, 0, 0, 0], dJ[1, 1, 0, 0] = -m * cp - l_q * cs, -m * sp - l_q * ss
+    dJ[1, 0, 0, 1], dJ[1, 1, 0, 1] = -l_q * eta_ * cs, -l_q * eta_ * ss
+    dJ[1, 0, 1, 0], dJ[1, 1, 1, 0] = dJ[1, 0, 0, 1], dJ[1, 1, 0, 1]
+    dJ[1, 0, 1, 1] = -l_q * eta_ * eta_ * cs - l_q * deta * ss
+    dJ[1, 1, 1, 1] = -l_q * eta_ * eta_ * ss + l_q * deta * cs
+    # Local frames, Eq. (17): tangent angle th_p (first phalanx), th_p + th_q (second).
+    frame[0], frame[1] = th_p, th_p + th_q
+    dframe[0, 0], dframe[0, 1], dframe[1, 0], dframe[1, 1] = 1.0, 0.0, 1.0, eta_
+    return True

@@ -1,0 +1,55 @@
+"""Quasi-static model (Sect. 3.3.3): psi <- psi + T(psi) * drho0.
+
+``paper`` is the algorithm exactly as the paper runs it: an explicit Euler step
+along the transmission T = K_M^-1 k_rho H^T (Sect. 3.2.6), then the contact
+test of Sect. 3.3.1 at the end of the step (so a contact established inside a
+step lets the phalanx penetrate the object by up to about l_i * d th_i).
+Rows use the column layout of ``ksm.py``. Units: rho0 [m], angles [rad].
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from .ksm import OK, OUT_OF_WORKSPACE, _write_row
+from .mechanism import BOTH_CONTACTS, contact_rule, fill_kinematics, fill_springs, frozen_l_q, new_workspace
+from .stiffness import transmission_from_workspace
+
+
+@njit(cache=True)
+def paper_step(psi, rho0, drho0, p, state, l_q, ws, T):
+    """One QSM step in place: psi += T(psi, rho0) drho0, then the contact test.
+
+    ``ws`` must hold the springs of ``state``. Returns (status, new state, l_q).
+    """
+    if not fill_kinematics(psi[0], psi[1], p, l_q, ws):
+        return OUT_OF_WORKSPACE, state, l_q
+    transmission_from_workspace(rho0, ws, T)
+    psi[0] += T[0] * drho0
+    psi[1] += T[1] * drho0
+    new_state = contact_rule(psi[0], psi[1], p)
+    if new_state != state:
+        if new_state == BOTH_CONTACTS:
+            l_q = frozen_l_q(psi[0], psi[1], p)
+        fill_springs(p, new_state, ws)
+    return OK, new_state, l_q
+
+
+@njit(cache=True)
+def sweep(rho0s, p, psi_start, state0, l_q0, out):
+    """Paper QSM along ``rho0s`` [m] from the equilibrium ``psi_start`` at rho0s[0].
+
+    Writes one row per grid point into ``out`` and returns (rows, status, index).
+    """
+    ws = new_workspace()
+    T = np.empty(2)
+    psi = psi_start.copy()
+    state, l_q = state0, l_q0
+    fill_springs(p, state, ws)
+    _write_row(out, 0, rho0s[0], psi, state, l_q, 0.0, 0.0, 0.0)
+    for k in range(1, rho0s.shape[0]):
+        status, state, l_q = paper_step(psi, rho0s[k - 1], rho0s[k] - rho0s[k - 1], p, state, l_q, ws, T)
+        if status != OK:
+            return k, status, k
+        _write_row(out, k, rho0s[k], psi, state, l_q, 0.0, 0.0, 0.0)
+    return rho0s.shape[0], OK, -1

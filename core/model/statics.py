@@ -1,0 +1,162 @@
+"""Static model in the general form of Section 2, Eq. (2) / Eq. (21):
+
+    S(psi, rho0) = tau_psi + G^T tau_lambda + H^T tau_rho - J^T f = 0
+
+with tau_v = K_v (v - v_0) for v = psi, lambda, rho (Sect. 3.2.4; tau_rho =
+k_rho (rho - rho0)) and the object forces f_i = -k_i (x_i - x_ic) (Eq. 19).
+S is the gradient of the total potential energy V (``potential_energy``).
+
+Everything finger-specific comes from the workspace filled by
+``mechanism.fill_kinematics`` / ``fill_springs``. Units: torques and S [N*m],
+forces [N], V [J], angles [rad], lengths [m].
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from .mechanism import fill_kinematics, fill_springs, new_workspace
+
+
+@njit(cache=True)
+def contact_forces(ws, f):
+    """Object forces on the finger f_i = -k_i (x_i - x_ic) [N] into ``f`` [N_CONTACT, 2], Eq. (19)."""
+    x, k_con, anchor = ws[6], ws[16], ws[17]
+    for i in range(x.shape[0]):
+        f[i, 0] = -k_con[i] * (x[i, 0] - anchor[i, 0])
+        f[i, 1] = -k_con[i] * (x[i, 1] - anchor[i, 1])
+
+
+@njit(cache=True)
+def local_contact_forces(ws, f_t, f_n):
+    """Tangential and normal components (f_ti, f_ni) = Q_i f_i [N], Eq. (19) with Q_i of Eq. (17).
+
+    A compressive contact has f_ni < 0 (the object pushes the phalanx back).
+    """
+    frame = ws[9]
+    f = np.empty((frame.shape[0], 2))
+    contact_forces(ws, f)
+    for i in range(frame.shape[0]):
+        c, s = math.cos(frame[i]), math.sin(frame[i])
+        f_t[i] = c * f[i, 0] + s * f[i, 1]
+        f_n[i] = -s * f[i, 0] + c * f[i, 1]
+
+
+@njit(cache=True)
+def actuator_torque(rho0, ws):
+    """tau_rho = k_rho (rho - rho0) [N] (Sect. 3.2.4): the actuator spring's tension."""
+    return ws[15][0] * (ws[3][0] - rho0)
+
+
+@njit(cache=True)
+def internal_generalized_forces(psi, rho0, ws, out):
+    """tau_psi + G^T tau_lambda + H^T tau_rho [N*m]: every term of Eq. (21) but the contacts."""
+    lam, G, rho, H = ws[0], ws[1], ws[3], ws[4]
+    k_psi, psi0, k_lam, lam0, k_act = ws[11], ws[12], ws[13], ws[14], ws[15]
+    n = psi.shape[0]
+    for j in range(n):
+        out[j] = k_psi[j] * (psi[j] - psi0[j])
+    for k in range(lam.shape[0]):
+        tau = k_lam[k] * (lam[k] - lam0[k])
+        for j in range(n):
+            out[j] += G[k, j] * tau
+    tau_rho = k_act[0] * (rho[0] - rho0)
+    for j in range(n):
+        out[j] += H[0, j] * tau_rho
+
+
+@njit(cache=True)
+def residual_into(psi, rho0, ws, S):
+    """Static equilibrium S(psi, rho0) [N*m] into ``S``, Eq. (21) (kinematics already filled)."""
+    internal_generalized_forces(psi, rho0, ws, S)
+    x, J, k_con, anchor = ws[6], ws[7], ws[16], ws[17]
+    for i in range(x.shape[0]):
+        if k_con[i] == 0.0:
+            continue
+        f0 = -k_con[i] * (x[i, 0] - anchor[i, 0])
+        f1 = -k_con[i] * (x[i, 1] - anchor[i, 1])
+        for j in range(S.shape[0]):
+            S[j] -= J[i, 0, j] * f0 + J[i, 1, j] * f1
+
+
+@njit(cache=True)
+def energy_from_workspace(psi, rho0, ws):
+    """Total potential energy V [J] (shared/notes/reading-the-paper.md), kinematics filled."""
+    lam, rho, x = ws[0], ws[3], ws[6]
+    k_psi, psi0, k_lam, lam0, k_act, k_con, anchor = ws[11], ws[12], ws[13], ws[14], ws[15], ws[16], ws[17]
+    v = 0.0
+    for j in range(psi.shape[0]):
+        v += 0.5 * k_psi[j] * (psi[j] - psi0[j]) ** 2
+    for k in range(lam.shape[0]):
+        v += 0.5 * k_lam[k] * (lam[k] - lam0[k]) ** 2
+    v += 0.5 * k_act[0] * (rho[0] - rho0) ** 2
+    for i in range(x.shape[0]):
+        v += 0.5 * k_con[i] * ((x[i, 0] - anchor[i, 0]) ** 2 + (x[i, 1] - anchor[i, 1]) ** 2)
+    return v
+
+
+@njit(cache=True)
+def prepared_workspace(th_p, th_1, p, state, l_q):
+    """A workspace filled at psi = (th_p, th_1) in contact ``state``; raises outside the workspace."""
+    ws = new_workspace()
+    fill_springs(p, state, ws)
+    if not fill_kinematics(th_p, th_1, p, l_q, ws):
+        raise ValueError("th_1 outside the four-bar workspace")
+    return ws
+
+
+@njit(cache=True)
+def potential_energy(th_p, th_1, rho0, p, state, l_q):
+    """V(psi; rho0) [J] at psi = (th_p, th_1) [rad], rho0 [m], contact state 0/1/2, frozen l_q [m]."""
+    ws = prepared_workspace(th_p, th_1, p, state, l_q)
+    return energy_from_workspace(np.array([th_p, th_1]), rho0, ws)
+
+
+@njit(cache=True)
+def residual(th_p, th_1, rho0, p, state, l_q):
+    """S(psi, rho0) = (S_p, S_1) [N*m], Eq. (21)."""
+    ws = prepared_workspace(th_p, th_1, p, state, l_q)
+    S = np.zeros(2)
+    residual_into(np.array([th_p, th_1]), rho0, ws, S)
+    return S[0], S[1]
+
+
+@njit(cache=True)
+def ejection_normal_forces(th_p, th_1, rho0, p, state, l_q):
+    """Normal contact forces (f_np, f_nq) [N] required by equilibrium, Eq. (22).
+
+    f_n = J_n^-T (tau_psi + H^T tau_rho + G^T tau_lambda - J_t^T f_t), with the
+    rows of J_t and J_n taken from the contacts that are established (a contact
+    not established carries no force and its entry is 0). The paper's text says
+    equilibrium needs negative normal forces (f_ni = -k_i dn_i, dn_i > 0); the
+    printed conditions f_ni >= 0 have the opposite sign (errata E7). The margin
+    against ejection is therefore -f_ni >= 0.
+    """
+    ws = prepared_workspace(th_p, th_1, p, state, l_q)
+    psi = np.array([th_p, th_1])
+    rhs = np.zeros(2)
+    internal_generalized_forces(psi, rho0, ws, rhs)
+    n_c = state  # contacts established: p only (1) or p and q (2)
+    f_t = np.zeros(2)
+    f_n = np.zeros(2)
+    local_contact_forces(ws, f_t, f_n)
+    J, frame = ws[7], ws[9]
+    Jt = np.zeros((2, 2))
+    Jn = np.zeros((2, 2))
+    for i in range(2):
+        c, s = math.cos(frame[i]), math.sin(frame[i])
+        for j in range(2):
+            Jt[i, j] = c * J[i, 0, j] + s * J[i, 1, j]
+            Jn[i, j] = -s * J[i, 0, j] + c * J[i, 1, j]
+    for i in range(n_c):
+        for j in range(2):
+            rhs[j] -= Jt[i, j] * f_t[i]
+    out = np.zeros(2)
+    if n_c == 2:
+        sol = np.linalg.solve(Jn.T.copy(), rhs)
+        out[0], out[1] = sol[0], sol[1]
+    elif n_c == 1:
+        out[0] = rhs[0] / Jn[0, 0]
+    return out[0], out[1]

@@ -1,0 +1,134 @@
+"""Stiffness matrices of Sect. 3.2.5-3.2.6 and the transmission matrix T.
+
+    K_M = K_psi + K_l + K_rho + K_Et + K_En           (Sect. 3.2.6)
+    T   = K_M^-1 K_rho0^*,  K_rho0^* = -dS/drho0 = k_rho H^T   (Eqs. 7-8, 11)
+
+K_M = dS/dpsi is the Hessian of the total potential energy, hence symmetric
+(K_Et and K_En are not, separately; their sum is). Each term is the derivative
+of one term of Eq. (21):
+
+    K_psi = diag(k_p, k_1)
+    K_l   = d(G^T tau_lambda)/dpsi = G^T K_lambda G + sum_k tau_lambda,k d2 lambda_k/dpsi2   (Eq. 23)
+    K_rho = d2rho/dpsi2 tau_rho + k_rho H^T H                                           (Eq. 25)
+    K_Et  = d(-J_t^T f_t)/dpsi,  K_En = d(-J_n^T f_n)/dpsi                              (Eq. 24)
+
+with J_t, J_n the tangential / normal rows of the contact Jacobians in the
+phalanx frames (Eq. 20). Units: stiffness [N*m/rad], T [rad/m].
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from .statics import prepared_workspace
+
+
+@njit(cache=True)
+def joint_stiffness(ws):
+    """K_psi = diag(k_psi) [N*m/rad] (Sect. 3.2.5)."""
+    return np.diag(ws[11].copy())
+
+
+@njit(cache=True)
+def dependent_joint_stiffness(ws):
+    """K_l = G^T K_lambda G + sum_k tau_lambda,k d2 lambda_k / dpsi2 [N*m/rad], Eq. (23)."""
+    lam, G, dG, k_lam, lam0 = ws[0], ws[1], ws[2], ws[13], ws[14]
+    n = G.shape[1]
+    K = np.zeros((n, n))
+    for k in range(lam.shape[0]):
+        tau = k_lam[k] * (lam[k] - lam0[k])
+        for i in range(n):
+            for j in range(n):
+                K[i, j] += k_lam[k] * G[k, i] * G[k, j] + tau * dG[k, i, j]
+    return K
+
+
+@njit(cache=True)
+def actuator_stiffness(rho0, ws):
+    """K_rho = d2rho/dpsi2 tau_rho + k_rho H^T H [N*m/rad], Eq. (25)."""
+    rho, H, dH, k_act = ws[3], ws[4], ws[5], ws[15]
+    n = H.shape[1]
+    tau = k_act[0] * (rho[0] - rho0)
+    K = np.zeros((n, n))
+    for i in range(n):
+        for j in range(n):
+            K[i, j] = dH[0, i, j] * tau + k_act[0] * H[0, i] * H[0, j]
+    return K
+
+
+@njit(cache=True)
+def contact_stiffness_split(ws):
+    """(K_Et, K_En) [N*m/rad]: derivatives of -J_t^T f_t and -J_n^T f_n, Eq. (24).
+
+    Per established contact i with tangent t_i = (cos a_i, sin a_i), normal
+    n_i = (-sin a_i, cos a_i), a_i the frame angle (Eq. 17), f_i = -k_i (x_i - x_ic):
+    d(-(J^T t)(t.f))/dpsi_j = -(dJ_j^T t + J^T n da_j)(t.f) - (J^T t)(n.f da_j - k_i t.J_j),
+    and the same with (t, n) -> (n, -t) for the normal part.
+    """
+    x, J, dJ, frame, dframe, k_con, anchor = ws[6], ws[7], ws[8], ws[9], ws[10], ws[16], ws[17]
+    n = J.shape[2]
+    Kt = np.zeros((n, n))
+    Kn = np.zeros((n, n))
+    for i in range(x.shape[0]):
+        k = k_con[i]
+        if k == 0.0:
+            continue
+        c, s = math.cos(frame[i]), math.sin(frame[i])
+        fx, fy = -k * (x[i, 0] - anchor[i, 0]), -k * (x[i, 1] - anchor[i, 1])
+        ft, fn = c * fx + s * fy, -s * fx + c * fy
+        for r in range(n):
+            jt_r = c * J[i, 0, r] + s * J[i, 1, r]  # (J^T t)_r
+            jn_r = -s * J[i, 0, r] + c * J[i, 1, r]  # (J^T n)_r
+            for q in range(n):
+                da = dframe[i, q]
+                djt = c * dJ[i, 0, r, q] + s * dJ[i, 1, r, q]
+                djn = -s * dJ[i, 0, r, q] + c * dJ[i, 1, r, q]
+                jt_q = c * J[i, 0, q] + s * J[i, 1, q]
+                jn_q = -s * J[i, 0, q] + c * J[i, 1, q]
+                Kt[r, q] += -(djt + jn_r * da) * ft - jt_r * (fn * da - k * jt_q)
+                Kn[r, q] += -(djn - jt_r * da) * fn - jn_r * (-ft * da - k * jn_q)
+    return Kt, Kn
+
+
+@njit(cache=True)
+def stiffness_from_workspace(rho0, ws):
+    """K_M = K_psi + K_l + K_rho + K_Et + K_En [N*m/rad] (Sect. 3.2.6), kinematics filled."""
+    Kt, Kn = contact_stiffness_split(ws)
+    return joint_stiffness(ws) + dependent_joint_stiffness(ws) + actuator_stiffness(rho0, ws) + Kt + Kn
+
+
+@njit(cache=True)
+def stiffness_terms(th_p, th_1, rho0, p, state, l_q):
+    """(K_psi, K_l, K_rho, K_Et, K_En) [N*m/rad] at psi = (th_p, th_1), each term separately."""
+    ws = prepared_workspace(th_p, th_1, p, state, l_q)
+    Kt, Kn = contact_stiffness_split(ws)
+    return joint_stiffness(ws), dependent_joint_stiffness(ws), actuator_stiffness(rho0, ws), Kt, Kn
+
+
+@njit(cache=True)
+def generalized_stiffness(th_p, th_1, rho0, p, state, l_q):
+    """K_M = dS/dpsi [N*m/rad] (Sect. 3.2.6) at psi = (th_p, th_1) [rad], rho0 [m]."""
+    ws = prepared_workspace(th_p, th_1, p, state, l_q)
+    return stiffness_from_workspace(rho0, ws)
+
+
+@njit(cache=True)
+def transmission_from_workspace(rho0, ws, T):
+    """T = K_M^-1 k_rho H^T [rad/m] into ``T`` (Eqs. 7, 11; K_rho0^* = -dS/drho0 = k_rho H^T)."""
+    K = stiffness_from_workspace(rho0, ws)
+    H, k_act = ws[4], ws[15]
+    b0, b1 = k_act[0] * H[0, 0], k_act[0] * H[0, 1]
+    det = K[0, 0] * K[1, 1] - K[0, 1] * K[1, 0]
+    T[0] = (K[1, 1] * b0 - K[0, 1] * b1) / det
+    T[1] = (K[0, 0] * b1 - K[1, 0] * b0) / det
+
+
+@njit(cache=True)
+def transmission(th_p, th_1, rho0, p, state, l_q):
+    """T = d psi / d rho0 = (T_p, T_1) [rad/m] at psi = (th_p, th_1)."""
+    ws = prepared_workspace(th_p, th_1, p, state, l_q)
+    T = np.zeros(2)
+    transmission_from_workspace(rho0, ws, T)
+    return T[0], T[1]

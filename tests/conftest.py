@@ -1,0 +1,22 @@
+"""Shared fixtures: the paper's designs and a grid of configurations inside the workspace."""
+import numpy as np
+import pytest
+
+from core.model.design import paper_design
+
+MECHANISMS = ("a", "b", "c", "d")
+
+
+@pytest.fixture(scope="session")
+def designs():
+    return {m: paper_design(m).as_vector() for m in MECHANISMS}
+
+
+def configurations(n=6, seed=7):
+    """Deterministic (th_p, th_1, rho0, l_q) samples inside the four-bar workspace."""
+    rng = np.random.default_rng(seed)
+    th_p = rng.uniform(0.6, 1.2, n)
+    th_1 = rng.uniform(0.97, 1.77, n)
+    rho0 = rng.uniform(0.015, 0.035, n)
+    l_q = rng.uniform(0.02, 0.04, n)
+    return list(zip(th_p, th_1, rho0, l_q))
