@@ -27,8 +27,8 @@ from .mechanism import (
     BOTH_CONTACTS, NO_CONTACT, contact_rule, event_values, fill_kinematics, fill_springs,
     frozen_l_q, new_workspace,
 )
-from .statics import residual_into
-from .stiffness import stiffness_from_workspace, transmission_from_workspace
+from .statics import borrowed, residual_into
+from .stiffness import stiffness_into, transmission_from_workspace
 
 OK, NOT_CONVERGED, OUT_OF_WORKSPACE = 0, 1, 2
 RESIDUAL_TOL = 1e-10  # |S|_inf relative to the torque scale k_rho * rho0 * l
@@ -55,18 +55,19 @@ def _max_abs(v):
 def newton(psi, rho0, p, l_q, ws, S):
     """Solve S(psi, rho0) = 0 in place from the guess ``psi`` (springs already in ``ws``).
 
-    Returns (status, iterations, |S|_inf [N*m]). ``S`` is scratch.
+    Returns (status, iterations, |S|_inf [N*m]). ``S`` is scratch; the trial
+    point and K_M live in the workspace's scratch (nothing is allocated).
     """
     tol = RESIDUAL_TOL * residual_scale(p, rho0)
     if not fill_kinematics(psi[0], psi[1], p, l_q, ws):
         return OUT_OF_WORKSPACE, 0, math.inf
     residual_into(psi, rho0, ws, S)
     norm = _max_abs(S)
-    trial = np.empty(2)
+    trial = ws[19][0]  # W_VEC row 0
     for it in range(MAX_NEWTON):
         if norm <= tol:
             return OK, it, norm
-        K = stiffness_from_workspace(rho0, ws)
+        K = stiffness_into(rho0, ws)
         det = K[0, 0] * K[1, 1] - K[0, 1] * K[1, 0]
         if det == 0.0 or not math.isfinite(det):
             return NOT_CONVERGED, it, norm
@@ -100,7 +101,7 @@ def _predict(psi_from, rho0_from, rho0_to, p, l_q, ws, out):
     out[0], out[1] = psi_from[0], psi_from[1]
     if rho0_to == rho0_from or not fill_kinematics(psi_from[0], psi_from[1], p, l_q, ws):
         return
-    T = np.empty(2)
+    T = ws[19][1]  # W_VEC row 1
     transmission_from_workspace(rho0_from, ws, T)
     if math.isfinite(T[0]) and math.isfinite(T[1]):
         out[0] += T[0] * (rho0_to - rho0_from)
@@ -114,7 +115,7 @@ def solve_from(psi_from, rho0_from, rho0_to, p, l_q, ws, S, psi_out):
     Tries the tangent predictor, then the plain previous solution, then halves
     the rho0 increment (up to 2^12 sub-steps). Returns (status, iterations, |S|).
     """
-    tmp = np.empty(2)
+    tmp, cur = ws[19][2], ws[19][3]  # W_VEC rows 2, 3
     total = 0
     for guess_kind in range(2):
         if guess_kind == 0:
@@ -129,7 +130,7 @@ def solve_from(psi_from, rho0_from, rho0_to, p, l_q, ws, S, psi_out):
     # Sub-stepping: march from rho0_from in n equal increments.
     n = 2
     while n <= 4096:
-        cur = psi_from.copy()
+        cur[0], cur[1] = psi_from[0], psi_from[1]
         ok = True
         for j in range(1, n + 1):
             r_prev = rho0_from + (rho0_to - rho0_from) * (j - 1) / n
@@ -213,10 +214,15 @@ def sweep(rho0s, p, psi_start, state0, l_q0, exact, out):
     len(rho0s) + 2 * max_events rows. Returns (rows written, status, index of the
     failing grid point or -1, rho0 of the failure).
     """
-    ws = new_workspace()
-    S = np.empty(2)
-    psi = np.empty(2)
-    prev = psi_start.copy()
+    return _sweep(rho0s, p, psi_start, state0, l_q0, exact, out, new_workspace(), np.empty((4, 2)))
+
+
+@njit(cache=True)
+def _sweep(rho0s, p, psi_start, state0, l_q0, exact, out, ws, vecs):
+    """``sweep`` on a workspace and four scratch vectors owned by the caller."""
+    ws, p, vecs = borrowed(ws), borrowed(p), borrowed(vecs)
+    S, psi, prev, ev = vecs[0], vecs[1], vecs[2], vecs[3]
+    prev[0], prev[1] = psi_start[0], psi_start[1]
     state, l_q = state0, l_q0
     fill_springs(p, state, ws)
     if not fill_kinematics(prev[0], prev[1], p, l_q, ws):
@@ -247,7 +253,6 @@ def sweep(rho0s, p, psi_start, state0, l_q0, exact, out):
                 if new_state == state:
                     break
                 idx = _event_index(state, new_state)
-                ev = np.empty(2)
                 status, ev_rho0, it = locate_event(idx, prev_rho0, prev, r0, psi, p, l_q, ws, S, ev)
                 if status != OK:
                     return row, status, k, ev_rho0

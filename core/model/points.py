@@ -14,11 +14,8 @@ from .design import I_KRHO
 from .ksm import C_LQ, C_RHO0, C_STATE, C_TH1, C_THP
 from .mechanism import event_values, fill_kinematics, fill_springs, new_workspace
 from .qg2011 import distal_angle, second_contact_angle
-from .statics import ejection_normal_forces, local_contact_forces, residual_into
-from .stiffness import (
-    actuator_stiffness, contact_stiffness_split, dependent_joint_stiffness, joint_stiffness,
-    stiffness_from_workspace, transmission_from_workspace,
-)
+from .statics import borrowed, ejection_normal_forces_into, local_contact_forces, residual_into
+from .stiffness import stiffness_terms_into, transmission_from_stiffness
 
 # name -> unit, in column order of ``evaluate``'s output.
 DERIVED_COLUMNS = {
@@ -40,15 +37,17 @@ def evaluate(rows, p):
     margin_i = -f_ni from Eq. (22): the compressive normal force the equilibrium
     needs at contact i; negative means the contact would be lost (ejection).
     """
-    n = rows.shape[0]
-    out = np.full((n, N_DERIVED), np.nan)
-    ws = new_workspace()
-    psi = np.empty(2)
-    S = np.empty(2)
-    f_t = np.empty(2)
-    f_n = np.empty(2)
-    T = np.empty(2)
-    for r in range(n):
+    out = np.full((rows.shape[0], N_DERIVED), np.nan)
+    _evaluate(rows, p, out, new_workspace(), np.empty((6, 2)))
+    return out
+
+
+@njit(cache=True)
+def _evaluate(rows, p, out, ws, vecs):
+    """``evaluate`` into ``out`` on a workspace and scratch vectors owned by the caller."""
+    ws, p, vecs = borrowed(ws), borrowed(p), borrowed(vecs)
+    psi, S, f_t, f_n, T, f_eq = vecs[0], vecs[1], vecs[2], vecs[3], vecs[4], vecs[5]
+    for r in range(rows.shape[0]):
         rho0, state, l_q = rows[r, C_RHO0], int(rows[r, C_STATE]), rows[r, C_LQ]
         psi[0], psi[1] = rows[r, C_THP], rows[r, C_TH1]
         fill_springs(p, state, ws)
@@ -64,35 +63,34 @@ def evaluate(rows, p):
         local_contact_forces(ws, f_t, f_n)
         o[11], o[12], o[13], o[14] = f_t[0], f_n[0], f_t[1], f_n[1]
         if state >= 1:
-            fnp, fnq = ejection_normal_forces(psi[0], psi[1], rho0, p, state, l_q)
-            o[15] = -fnp
+            ejection_normal_forces_into(psi, rho0, ws, state, f_eq)
+            o[15] = -f_eq[0]
             if state >= 2:
-                o[16] = -fnq
+                o[16] = -f_eq[1]
         o[17], o[18] = event_values(psi[0], psi[1], p)
         residual_into(psi, rho0, ws, S)
         o[19], o[20] = S[0], S[1]
-        K = stiffness_from_workspace(rho0, ws)
+        K = stiffness_terms_into(rho0, ws)[5]
         o[21], o[22], o[23] = K[0, 0], K[0, 1], K[1, 1]
-        transmission_from_workspace(rho0, ws, T)
+        transmission_from_stiffness(K, ws, T)
         o[24], o[25] = T[0], T[1]
-    return out
 
 
 @njit(cache=True)
 def stiffness_terms_rows(rows, p):
     """(n, 5, 2, 2) array of K_psi, K_l, K_rho, K_Et, K_En [N*m/rad] for each row."""
-    n = rows.shape[0]
-    out = np.full((n, 5, 2, 2), np.nan)
-    ws = new_workspace()
-    for r in range(n):
+    out = np.full((rows.shape[0], 5, 2, 2), np.nan)
+    _stiffness_terms_rows(rows, p, out, new_workspace())
+    return out
+
+
+@njit(cache=True)
+def _stiffness_terms_rows(rows, p, out, ws):
+    """``stiffness_terms_rows`` into ``out`` on a workspace owned by the caller."""
+    ws, p = borrowed(ws), borrowed(p)
+    for r in range(rows.shape[0]):
         rho0, state, l_q = rows[r, C_RHO0], int(rows[r, C_STATE]), rows[r, C_LQ]
         fill_springs(p, state, ws)
         if not fill_kinematics(rows[r, C_THP], rows[r, C_TH1], p, l_q, ws):
             continue
-        Kt, Kn = contact_stiffness_split(ws)
-        out[r, 0] = joint_stiffness(ws)
-        out[r, 1] = dependent_joint_stiffness(ws)
-        out[r, 2] = actuator_stiffness(rho0, ws)
-        out[r, 3] = Kt
-        out[r, 4] = Kn
-    return out
+        out[r] = stiffness_terms_into(rho0, ws)[:5]

@@ -40,6 +40,11 @@ NO_CONTACT, FIRST_CONTACT, BOTH_CONTACTS = 0, 1, 2
 # Workspace tuple layout (see ``new_workspace``).
 W_LAM, W_G, W_DG, W_RHO, W_H, W_DH, W_X, W_J, W_DJ, W_FRAME, W_DFRAME = range(11)
 W_KPSI, W_PSI0, W_KLAM, W_LAM0, W_KACT, W_KCON, W_ANCHOR = range(11, 18)
+# Solver scratch, sized by N_PSI and N_CONTACT only: the solvers write here so
+# that a Newton iteration or a QSM step allocates nothing.
+W_KTERMS, W_VEC, W_CSYS = range(18, 21)
+N_KTERMS = 6  # K_psi, K_l, K_rho, K_Et, K_En, K_M (stiffness.stiffness_terms_into)
+N_VEC = 5  # scratch vectors of length N_PSI (see ``new_workspace``)
 
 
 # --------------------------------------------------------------------------
@@ -185,14 +190,17 @@ def distal_angle(th_2, p):
 # Actuation loop (Sect. 3.2.2)
 # --------------------------------------------------------------------------
 @njit(cache=True)
-def _actuator_terms(th_p, th_1, p):
-    """rho^2 and its first and second partial derivatives w.r.t. (th_p, th_1)."""
-    r1, d1, l = p[I_R1], p[I_D1], p[I_L]
+def _actuator_angles(th_p, th_1, p):
+    """cos and sin of th'_p = th_p - alpha + gamma, th'_1 = th_1 - beta and th'_p - th'_1 (Eq. 14)."""
     tp = th_p - p[I_ALPHA] + p[I_GAMMA]  # th'_p
     t1 = th_1 - p[I_BETA]  # th'_1
-    cp, sp = math.cos(tp), math.sin(tp)
-    c1, s1 = math.cos(t1), math.sin(t1)
-    cd, sd = math.cos(tp - t1), math.sin(tp - t1)
+    return math.cos(tp), math.sin(tp), math.cos(t1), math.sin(t1), math.cos(tp - t1), math.sin(tp - t1)
+
+
+@njit(cache=True)
+def _actuator_terms_from(cp, sp, c1, s1, cd, sd, p):
+    """rho^2 and its first and second partial derivatives w.r.t. (th_p, th_1), from ``_actuator_angles``."""
+    r1, d1, l = p[I_R1], p[I_D1], p[I_L]
     q = r1 * r1 + d1 * d1 + l * l + 2 * d1 * r1 * c1 - 2 * r1 * l * cp - 2 * d1 * l * cd
     q_p = 2 * r1 * l * sp + 2 * d1 * l * sd
     q_1 = -2 * d1 * r1 * s1 - 2 * d1 * l * sd
@@ -200,6 +208,32 @@ def _actuator_terms(th_p, th_1, p):
     q_p1 = -2 * d1 * l * cd
     q_11 = -2 * d1 * r1 * c1 + 2 * d1 * l * cd
     return q, q_p, q_1, q_pp, q_p1, q_11
+
+
+@njit(cache=True)
+def _actuator_terms(th_p, th_1, p):
+    """rho^2 and its first and second partial derivatives w.r.t. (th_p, th_1)."""
+    cp, sp, c1, s1, cd, sd = _actuator_angles(th_p, th_1, p)
+    return _actuator_terms_from(cp, sp, c1, s1, cd, sd, p)
+
+
+@njit(cache=True)
+def _actuator_jacobian_from(rho, sp, s1, sd, p):
+    """H^T of Eq. (15) from rho and the sines of ``_actuator_angles``."""
+    r1, d1, l = p[I_R1], p[I_D1], p[I_L]
+    h_p = l / rho * (r1 * sp + d1 * sd)
+    h_1 = -d1 / rho * (r1 * s1 + l * sd)
+    return h_p, h_1
+
+
+@njit(cache=True)
+def _actuator_hessian_from(q, q_p, q_1, q_pp, q_p1, q_11):
+    """d2 rho / d psi2 from q = rho^2 and its derivatives: rho_ij = q_ij/(2 rho) - rho_i rho_j / rho."""
+    rho = math.sqrt(q)
+    h_p, h_1 = q_p / (2 * rho), q_1 / (2 * rho)
+    return (q_pp / (2 * rho) - h_p * h_p / rho,
+            q_p1 / (2 * rho) - h_p * h_1 / rho,
+            q_11 / (2 * rho) - h_1 * h_1 / rho)
 
 
 @njit(cache=True)
@@ -215,25 +249,19 @@ def actuator_length(th_p, th_1, p):
 
 @njit(cache=True)
 def actuator_jacobian(th_p, th_1, p):
-    """H^T = (d rho/d th_p, d rho/d th_1) [m/rad], Eq. (15)."""
-    r1, d1, l = p[I_R1], p[I_D1], p[I_L]
-    tp = th_p - p[I_ALPHA] + p[I_GAMMA]
-    t1 = th_1 - p[I_BETA]
-    rho = actuator_length(th_p, th_1, p)
-    h_p = l / rho * (r1 * math.sin(tp) + d1 * math.sin(tp - t1))
-    h_1 = -d1 / rho * (r1 * math.sin(t1) + l * math.sin(tp - t1))
-    return h_p, h_1
+    """H^T = (d rho/d th_p, d rho/d th_1) [m/rad], Eq. (15):
+    h_p = l/rho (r_1 sin th'_p + d_1 sin(th'_p - th'_1)),
+    h_1 = -d_1/rho (r_1 sin th'_1 + l sin(th'_p - th'_1))."""
+    cp, sp, c1, s1, cd, sd = _actuator_angles(th_p, th_1, p)
+    rho = math.sqrt(_actuator_terms_from(cp, sp, c1, s1, cd, sd, p)[0])
+    return _actuator_jacobian_from(rho, sp, s1, sd, p)
 
 
 @njit(cache=True)
 def actuator_hessian(th_p, th_1, p):
     """d2 rho / d psi2 [m/rad^2] (needed by K_rho, Eq. 25): rho_ij = q_ij/(2 rho) - rho_i rho_j / rho, q = rho^2."""
     q, q_p, q_1, q_pp, q_p1, q_11 = _actuator_terms(th_p, th_1, p)
-    rho = math.sqrt(q)
-    h_p, h_1 = q_p / (2 * rho), q_1 / (2 * rho)
-    return (q_pp / (2 * rho) - h_p * h_p / rho,
-            q_p1 / (2 * rho) - h_p * h_1 / rho,
-            q_11 / (2 * rho) - h_1 * h_1 / rho)
+    return _actuator_hessian_from(q, q_p, q_1, q_pp, q_p1, q_11)
 
 
 # --------------------------------------------------------------------------
@@ -265,12 +293,18 @@ def second_contact_distance(th_p, p):
 
 
 @njit(cache=True)
+def _contact_points_from(cp, sp, cpq, spq, p, l_q):
+    """Eq. (16) from c_p, s_p = cos, sin th_p and c_pq, s_pq = cos, sin (th_p + th_q)."""
+    l_p, m = p[I_LP], p[I_M]
+    return l_p * cp, l_p * sp, m * cp + l_q * cpq, m * sp + l_q * spq
+
+
+@njit(cache=True)
 def contact_points(th_p, th_q, p, l_q):
     """x_p = l_p (c_p, s_p), x_q = m (c_p, s_p) + l_q (c_pq, s_pq) [m], Eq. (16)."""
-    l_p, m = p[I_LP], p[I_M]
     cp, sp = math.cos(th_p), math.sin(th_p)
     cpq, spq = math.cos(th_p + th_q), math.sin(th_p + th_q)
-    return l_p * cp, l_p * sp, m * cp + l_q * cpq, m * sp + l_q * spq
+    return _contact_points_from(cp, sp, cpq, spq, p, l_q)
 
 
 @njit(cache=True)
@@ -302,20 +336,34 @@ def wrap_angle(x):
 
 
 @njit(cache=True)
-def event_values(th_p, th_1, p):
-    """(th_p - th_pc, th_q - th_qc(th_p)) [rad]: a contact is reached where its value crosses 0."""
+def _first_event(th_p, p):
+    """th_p - th_pc [rad]: contact p is reached where it crosses 0."""
+    return th_p - p[I_THPC]
+
+
+@njit(cache=True)
+def _second_event(th_p, th_1, p):
+    """th_q - th_qc(th_p), wrapped [rad]: contact q is reached where it crosses 0."""
     th_2 = four_bar(th_1, p)[0]
     th_q = distal_angle(th_2, p)
-    return th_p - p[I_THPC], wrap_angle(th_q - second_contact_angle(th_p, p))
+    return wrap_angle(th_q - second_contact_angle(th_p, p))
+
+
+@njit(cache=True)
+def event_values(th_p, th_1, p):
+    """(th_p - th_pc, th_q - th_qc(th_p)) [rad]: a contact is reached where its value crosses 0."""
+    return _first_event(th_p, p), _second_event(th_p, th_1, p)
 
 
 @njit(cache=True)
 def contact_rule(th_p, th_1, p):
-    """Contact state of Sect. 3.3.1 at psi: 0 if th_p < th_pc; else 2 if th_q >= th_qc, else 1."""
-    e_p, e_q = event_values(th_p, th_1, p)
-    if e_p < 0.0:
+    """Contact state of Sect. 3.3.1 at psi: 0 if th_p < th_pc; else 2 if th_q >= th_qc, else 1.
+
+    The second event function (a four-bar solve) is only evaluated once th_p >= th_pc.
+    """
+    if _first_event(th_p, p) < 0.0:
         return NO_CONTACT
-    if e_q < 0.0:
+    if _second_event(th_p, th_1, p) < 0.0:
         return FIRST_CONTACT
     return BOTH_CONTACTS
 
@@ -329,6 +377,16 @@ def frozen_l_q(th_p, th_1, p):
 # --------------------------------------------------------------------------
 # What the general formulation needs, filled into a preallocated workspace
 # --------------------------------------------------------------------------
+_WS_SIZES = (
+    N_LAM, N_LAM * N_PSI, N_LAM * N_PSI * N_PSI, N_ACT, N_ACT * N_PSI, N_ACT * N_PSI * N_PSI,
+    N_CONTACT * 2, N_CONTACT * 2 * N_PSI, N_CONTACT * 2 * N_PSI * N_PSI, N_CONTACT, N_CONTACT * N_PSI,
+    N_PSI, N_PSI, N_LAM, N_LAM, N_ACT, N_CONTACT, N_CONTACT * 2,
+    N_KTERMS * N_PSI * N_PSI, N_VEC * N_PSI, N_CONTACT * (N_CONTACT + 1),
+)
+_WS_OFFSETS = tuple(sum(_WS_SIZES[:k]) for k in range(len(_WS_SIZES) + 1))
+WORKSPACE_SIZE = _WS_OFFSETS[-1]
+
+
 @njit(cache=True)
 def new_workspace():
     """Preallocated arrays for one configuration (shapes in brackets).
@@ -339,15 +397,36 @@ def new_workspace():
     (angle of each contact's tangent t^i), dframe [N_CONTACT, N_PSI];
     then the springs: k_psi, psi0 [N_PSI], k_lam, lam0 [N_LAM], k_act [N_ACT],
     k_contact [N_CONTACT] (object stiffness, 0 when not established),
-    anchor [N_CONTACT, 2] (p_c, q_c).
+    anchor [N_CONTACT, 2] (p_c, q_c);
+    then the solvers' scratch: K terms [N_KTERMS, N_PSI, N_PSI], vectors
+    [N_VEC, N_PSI] (Newton trial point, predictor T, continuation guess,
+    sub-step point, right-hand side of Eq. 22), and the augmented system of
+    Eq. 22 [N_CONTACT, N_CONTACT + 1].
+
+    All are views of one zeroed buffer: one allocation per workspace.
     """
+    return workspace_views(np.zeros(WORKSPACE_SIZE))
+
+
+@njit(cache=True)
+def workspace_views(buf):
+    """The workspace tuple of ``new_workspace`` as views of ``buf`` [WORKSPACE_SIZE].
+
+    Lets a caller keep a workspace alive between calls from Python as one array.
+    """
+    o = _WS_OFFSETS
     return (
-        np.zeros(N_LAM), np.zeros((N_LAM, N_PSI)), np.zeros((N_LAM, N_PSI, N_PSI)),
-        np.zeros(N_ACT), np.zeros((N_ACT, N_PSI)), np.zeros((N_ACT, N_PSI, N_PSI)),
-        np.zeros((N_CONTACT, 2)), np.zeros((N_CONTACT, 2, N_PSI)),
-        np.zeros((N_CONTACT, 2, N_PSI, N_PSI)), np.zeros(N_CONTACT), np.zeros((N_CONTACT, N_PSI)),
-        np.zeros(N_PSI), np.zeros(N_PSI), np.zeros(N_LAM), np.zeros(N_LAM), np.zeros(N_ACT),
-        np.zeros(N_CONTACT), np.zeros((N_CONTACT, 2)),
+        buf[o[0]:o[1]], buf[o[1]:o[2]].reshape((N_LAM, N_PSI)),
+        buf[o[2]:o[3]].reshape((N_LAM, N_PSI, N_PSI)),
+        buf[o[3]:o[4]], buf[o[4]:o[5]].reshape((N_ACT, N_PSI)),
+        buf[o[5]:o[6]].reshape((N_ACT, N_PSI, N_PSI)),
+        buf[o[6]:o[7]].reshape((N_CONTACT, 2)), buf[o[7]:o[8]].reshape((N_CONTACT, 2, N_PSI)),
+        buf[o[8]:o[9]].reshape((N_CONTACT, 2, N_PSI, N_PSI)), buf[o[9]:o[10]],
+        buf[o[10]:o[11]].reshape((N_CONTACT, N_PSI)),
+        buf[o[11]:o[12]], buf[o[12]:o[13]], buf[o[13]:o[14]], buf[o[14]:o[15]], buf[o[15]:o[16]],
+        buf[o[16]:o[17]], buf[o[17]:o[18]].reshape((N_CONTACT, 2)),
+        buf[o[18]:o[19]].reshape((N_KTERMS, N_PSI, N_PSI)), buf[o[19]:o[20]].reshape((N_VEC, N_PSI)),
+        buf[o[20]:o[21]].reshape((N_CONTACT, N_CONTACT + 1)),
     )
 
 
@@ -392,9 +471,12 @@ def fill_kinematics(th_p, th_1, p, l_q, ws):
         G[k, 0], G[k, 1] = 0.0, g[k]
         dG[k, 0, 0], dG[k, 0, 1], dG[k, 1, 0] = 0.0, 0.0, 0.0
         dG[k, 1, 1] = dg[k]
-    rho[0] = actuator_length(th_p, th_1, p)
-    H[0, 0], H[0, 1] = actuator_jacobian(th_p, th_1, p)
-    h_pp, h_p1, h_11 = actuator_hessian(th_p, th_1, p)
+    # Eqs. (14)-(15) and the Hessian of rho, sharing one set of sines and cosines.
+    cp_, sp_, c1_, s1_, cd_, sd_ = _actuator_angles(th_p, th_1, p)
+    q, q_p, q_1, q_pp, q_p1, q_11 = _actuator_terms_from(cp_, sp_, c1_, s1_, cd_, sd_, p)
+    rho[0] = math.sqrt(q)
+    H[0, 0], H[0, 1] = _actuator_jacobian_from(rho[0], sp_, s1_, sd_, p)
+    h_pp, h_p1, h_11 = _actuator_hessian_from(q, q_p, q_1, q_pp, q_p1, q_11)
     dH[0, 0, 0], dH[0, 0, 1], dH[0, 1, 0], dH[0, 1, 1] = h_pp, h_p1, h_p1, h_11
     # Contact points, Eq. (16), and their derivatives (psi = (th_p, th_1)).
     th_q = distal_angle(th_2, p)
@@ -402,7 +484,7 @@ def fill_kinematics(th_p, th_1, p, l_q, ws):
     l_p, m = p[I_LP], p[I_M]
     cp, sp = math.cos(th_p), math.sin(th_p)
     cs, ss = math.cos(th_p + th_q), math.sin(th_p + th_q)
-    x[0, 0], x[0, 1], x[1, 0], x[1, 1] = contact_points(th_p, th_q, p, l_q)
+    x[0, 0], x[0, 1], x[1, 0], x[1, 1] = _contact_points_from(cp, sp, cs, ss, p, l_q)
     J[0, 0, 0], J[0, 1, 0], J[0, 0, 1], J[0, 1, 1] = -l_p * sp, l_p * cp, 0.0, 0.0
     J[1, 0, 0], J[1, 1, 0] = -m * sp - l_q * ss, m * cp + l_q * cs
     J[1, 0, 1], J[1, 1, 1] = -l_q * eta_ * ss, l_q * eta_ * cs

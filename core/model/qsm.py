@@ -13,6 +13,7 @@ from numba import njit
 
 from .ksm import OK, OUT_OF_WORKSPACE, _write_row
 from .mechanism import BOTH_CONTACTS, contact_rule, fill_kinematics, fill_springs, frozen_l_q, new_workspace
+from .statics import borrowed
 from .stiffness import transmission_from_workspace
 
 
@@ -41,9 +42,15 @@ def sweep(rho0s, p, psi_start, state0, l_q0, out):
 
     Writes one row per grid point into ``out`` and returns (rows, status, index).
     """
-    ws = new_workspace()
-    T = np.empty(2)
-    psi = psi_start.copy()
+    return _sweep(rho0s, p, psi_start, state0, l_q0, out, new_workspace(), np.empty((2, 2)))
+
+
+@njit(cache=True)
+def _sweep(rho0s, p, psi_start, state0, l_q0, out, ws, vecs):
+    """``sweep`` on a workspace and two scratch vectors owned by the caller."""
+    ws, p, vecs = borrowed(ws), borrowed(p), borrowed(vecs)
+    T, psi = vecs[0], vecs[1]
+    psi[0], psi[1] = psi_start[0], psi_start[1]
     state, l_q = state0, l_q0
     fill_springs(p, state, ws)
     _write_row(out, 0, rho0s[0], psi, state, l_q, 0.0, 0.0, 0.0)

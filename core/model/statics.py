@@ -15,18 +15,60 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 from .mechanism import fill_kinematics, fill_springs, new_workspace
+
+
+def _unreferenced_view(context, builder, ty, value):
+    """LLVM value of an array of type ``ty`` viewing ``value``'s memory, without a meminfo."""
+    src = context.make_array(ty)(context, builder, value=value)
+    dst = context.make_array(ty)(context, builder)
+    dst.meminfo = cgutils.get_null_value(dst.meminfo.type)
+    dst.parent = cgutils.get_null_value(dst.parent.type)
+    dst.nitems, dst.itemsize, dst.data = src.nitems, src.itemsize, src.data
+    dst.shape, dst.strides = src.shape, src.strides
+    return dst._getvalue()
+
+
+@intrinsic
+def borrowed(typingctx, arrays):
+    """An array, or a tuple of arrays (a workspace), as views that are not reference counted.
+
+    Numba increfs and decrefs every array of every argument at each call of a
+    compiled function (two atomic operations per array); with the workspace's
+    21 arrays that costs more than the arithmetic of a Newton iteration or a
+    QSM step. The hot loops therefore pass borrowed views to their callees.
+    Rule: only borrow what the caller keeps alive for the whole call, i.e. a
+    function's own arguments, and never return a borrowed view.
+    """
+    if isinstance(arrays, types.Array):
+        def codegen(context, builder, sig, args):
+            return _unreferenced_view(context, builder, arrays, args[0])
+        return arrays(arrays), codegen
+    if isinstance(arrays, types.BaseTuple) and all(isinstance(t, types.Array) for t in arrays):
+        def codegen(context, builder, sig, args):
+            views = [_unreferenced_view(context, builder, t, builder.extract_value(args[0], i))
+                     for i, t in enumerate(arrays)]
+            return context.make_tuple(builder, arrays, views)
+        return arrays(arrays), codegen
+    return None
+
+
+@njit(cache=True)
+def contact_force(ws, i):
+    """Object force on the finger at contact i, f_i = -k_i (x_i - x_ic) [N], Eq. (19)."""
+    x, k_con, anchor = ws[6], ws[16], ws[17]
+    return -k_con[i] * (x[i, 0] - anchor[i, 0]), -k_con[i] * (x[i, 1] - anchor[i, 1])
 
 
 @njit(cache=True)
 def contact_forces(ws, f):
     """Object forces on the finger f_i = -k_i (x_i - x_ic) [N] into ``f`` [N_CONTACT, 2], Eq. (19)."""
-    x, k_con, anchor = ws[6], ws[16], ws[17]
-    for i in range(x.shape[0]):
-        f[i, 0] = -k_con[i] * (x[i, 0] - anchor[i, 0])
-        f[i, 1] = -k_con[i] * (x[i, 1] - anchor[i, 1])
+    for i in range(ws[6].shape[0]):
+        f[i, 0], f[i, 1] = contact_force(ws, i)
 
 
 @njit(cache=True)
@@ -36,12 +78,11 @@ def local_contact_forces(ws, f_t, f_n):
     A compressive contact has f_ni < 0 (the object pushes the phalanx back).
     """
     frame = ws[9]
-    f = np.empty((frame.shape[0], 2))
-    contact_forces(ws, f)
     for i in range(frame.shape[0]):
+        fx, fy = contact_force(ws, i)
         c, s = math.cos(frame[i]), math.sin(frame[i])
-        f_t[i] = c * f[i, 0] + s * f[i, 1]
-        f_n[i] = -s * f[i, 0] + c * f[i, 1]
+        f_t[i] = c * fx + s * fy
+        f_n[i] = -s * fx + c * fy
 
 
 @njit(cache=True)
@@ -71,12 +112,11 @@ def internal_generalized_forces(psi, rho0, ws, out):
 def residual_into(psi, rho0, ws, S):
     """Static equilibrium S(psi, rho0) [N*m] into ``S``, Eq. (21) (kinematics already filled)."""
     internal_generalized_forces(psi, rho0, ws, S)
-    x, J, k_con, anchor = ws[6], ws[7], ws[16], ws[17]
-    for i in range(x.shape[0]):
+    J, k_con = ws[7], ws[16]
+    for i in range(k_con.shape[0]):
         if k_con[i] == 0.0:
             continue
-        f0 = -k_con[i] * (x[i, 0] - anchor[i, 0])
-        f1 = -k_con[i] * (x[i, 1] - anchor[i, 1])
+        f0, f1 = contact_force(ws, i)
         for j in range(S.shape[0]):
             S[j] -= J[i, 0, j] * f0 + J[i, 1, j] * f1
 
@@ -124,6 +164,63 @@ def residual(th_p, th_1, rho0, p, state, l_q):
 
 
 @njit(cache=True)
+def _solve_leading(A, n):
+    """Solve the leading n x n block of ``A`` against its last column, in place.
+
+    Gaussian elimination with partial pivoting; the solution replaces the first
+    n entries of the last column. (A is the small system of Eq. 22.)
+    """
+    m = A.shape[1] - 1
+    for k in range(n):
+        piv = k
+        for r in range(k + 1, n):
+            if abs(A[r, k]) > abs(A[piv, k]):
+                piv = r
+        if piv != k:
+            for c in range(k, n):
+                A[k, c], A[piv, c] = A[piv, c], A[k, c]
+            A[k, m], A[piv, m] = A[piv, m], A[k, m]
+        for r in range(k + 1, n):
+            f = A[r, k] / A[k, k]
+            for c in range(k + 1, n):
+                A[r, c] -= f * A[k, c]
+            A[r, m] -= f * A[k, m]
+    for k in range(n - 1, -1, -1):
+        v = A[k, m]
+        for c in range(k + 1, n):
+            v -= A[k, c] * A[c, m]
+        A[k, m] = v / A[k, k]
+
+
+@njit(cache=True)
+def ejection_normal_forces_into(psi, rho0, ws, n_c, f_n):
+    """Normal contact forces required by equilibrium [N] into ``f_n`` [N_CONTACT], Eq. (22).
+
+    The first ``n_c`` contacts are established (kinematics and springs filled);
+    the others carry no force and get 0. Solves
+    J_n^T f_n = tau_psi + H^T tau_rho + G^T tau_lambda - J_t^T f_t over the rows
+    of the established contacts. Uses the workspace's scratch; allocates nothing.
+    """
+    rhs, A = ws[19][4], ws[20]  # W_VEC row 4, W_CSYS
+    internal_generalized_forces(psi, rho0, ws, rhs)
+    J, frame = ws[7], ws[9]
+    m = A.shape[1] - 1
+    for i in range(n_c):
+        c, s = math.cos(frame[i]), math.sin(frame[i])
+        fx, fy = contact_force(ws, i)
+        f_t = c * fx + s * fy
+        for j in range(rhs.shape[0]):
+            rhs[j] -= (c * J[i, 0, j] + s * J[i, 1, j]) * f_t
+        for j in range(n_c):
+            A[j, i] = -s * J[i, 0, j] + c * J[i, 1, j]  # (J_n^T)_ji
+    for j in range(n_c):
+        A[j, m] = rhs[j]
+    _solve_leading(A, n_c)
+    for i in range(f_n.shape[0]):
+        f_n[i] = A[i, m] if i < n_c else 0.0
+
+
+@njit(cache=True)
 def ejection_normal_forces(th_p, th_1, rho0, p, state, l_q):
     """Normal contact forces (f_np, f_nq) [N] required by equilibrium, Eq. (22).
 
@@ -135,28 +232,6 @@ def ejection_normal_forces(th_p, th_1, rho0, p, state, l_q):
     against ejection is therefore -f_ni >= 0.
     """
     ws = prepared_workspace(th_p, th_1, p, state, l_q)
-    psi = np.array([th_p, th_1])
-    rhs = np.zeros(2)
-    internal_generalized_forces(psi, rho0, ws, rhs)
-    n_c = state  # contacts established: p only (1) or p and q (2)
-    f_t = np.zeros(2)
     f_n = np.zeros(2)
-    local_contact_forces(ws, f_t, f_n)
-    J, frame = ws[7], ws[9]
-    Jt = np.zeros((2, 2))
-    Jn = np.zeros((2, 2))
-    for i in range(2):
-        c, s = math.cos(frame[i]), math.sin(frame[i])
-        for j in range(2):
-            Jt[i, j] = c * J[i, 0, j] + s * J[i, 1, j]
-            Jn[i, j] = -s * J[i, 0, j] + c * J[i, 1, j]
-    for i in range(n_c):
-        for j in range(2):
-            rhs[j] -= Jt[i, j] * f_t[i]
-    out = np.zeros(2)
-    if n_c == 2:
-        sol = np.linalg.solve(Jn.T.copy(), rhs)
-        out[0], out[1] = sol[0], sol[1]
-    elif n_c == 1:
-        out[0] = rhs[0] / Jn[0, 0]
-    return out[0], out[1]
+    ejection_normal_forces_into(np.array([th_p, th_1]), rho0, ws, state, f_n)
+    return f_n[0], f_n[1]

@@ -14,6 +14,11 @@ of one term of Eq. (21):
 
 with J_t, J_n the tangential / normal rows of the contact Jacobians in the
 phalanx frames (Eq. 20). Units: stiffness [N*m/rad], T [rad/m].
+
+Each term is computed once, by a ``*_into`` kernel writing into a given
+matrix; the solvers call ``stiffness_into`` / ``transmission_from_workspace``,
+which use the workspace's scratch (``ws[18]``, W_KTERMS) and allocate nothing. The
+functions returning new matrices wrap the same kernels.
 """
 from __future__ import annotations
 
@@ -22,61 +27,62 @@ import math
 import numpy as np
 from numba import njit
 
-from .statics import prepared_workspace
+from .statics import contact_force, prepared_workspace
 
 
 @njit(cache=True)
-def joint_stiffness(ws):
-    """K_psi = diag(k_psi) [N*m/rad] (Sect. 3.2.5)."""
-    return np.diag(ws[11].copy())
+def joint_stiffness_into(ws, K):
+    """K_psi = diag(k_psi) [N*m/rad] into ``K`` (Sect. 3.2.5)."""
+    k_psi = ws[11]
+    n = k_psi.shape[0]
+    for i in range(n):
+        for j in range(n):
+            K[i, j] = k_psi[i] if i == j else 0.0
 
 
 @njit(cache=True)
-def dependent_joint_stiffness(ws):
-    """K_l = G^T K_lambda G + sum_k tau_lambda,k d2 lambda_k / dpsi2 [N*m/rad], Eq. (23)."""
+def dependent_joint_stiffness_into(ws, K):
+    """K_l = G^T K_lambda G + sum_k tau_lambda,k d2 lambda_k / dpsi2 [N*m/rad] into ``K``, Eq. (23)."""
     lam, G, dG, k_lam, lam0 = ws[0], ws[1], ws[2], ws[13], ws[14]
     n = G.shape[1]
-    K = np.zeros((n, n))
+    K[:, :] = 0.0
     for k in range(lam.shape[0]):
         tau = k_lam[k] * (lam[k] - lam0[k])
         for i in range(n):
             for j in range(n):
                 K[i, j] += k_lam[k] * G[k, i] * G[k, j] + tau * dG[k, i, j]
-    return K
 
 
 @njit(cache=True)
-def actuator_stiffness(rho0, ws):
-    """K_rho = d2rho/dpsi2 tau_rho + k_rho H^T H [N*m/rad], Eq. (25)."""
+def actuator_stiffness_into(rho0, ws, K):
+    """K_rho = d2rho/dpsi2 tau_rho + k_rho H^T H [N*m/rad] into ``K``, Eq. (25)."""
     rho, H, dH, k_act = ws[3], ws[4], ws[5], ws[15]
     n = H.shape[1]
     tau = k_act[0] * (rho[0] - rho0)
-    K = np.zeros((n, n))
     for i in range(n):
         for j in range(n):
             K[i, j] = dH[0, i, j] * tau + k_act[0] * H[0, i] * H[0, j]
-    return K
 
 
 @njit(cache=True)
-def contact_stiffness_split(ws):
-    """(K_Et, K_En) [N*m/rad]: derivatives of -J_t^T f_t and -J_n^T f_n, Eq. (24).
+def contact_stiffness_split_into(ws, Kt, Kn):
+    """(K_Et, K_En) [N*m/rad] into ``Kt``, ``Kn``: derivatives of -J_t^T f_t and -J_n^T f_n, Eq. (24).
 
     Per established contact i with tangent t_i = (cos a_i, sin a_i), normal
     n_i = (-sin a_i, cos a_i), a_i the frame angle (Eq. 17), f_i = -k_i (x_i - x_ic):
     d(-(J^T t)(t.f))/dpsi_j = -(dJ_j^T t + J^T n da_j)(t.f) - (J^T t)(n.f da_j - k_i t.J_j),
     and the same with (t, n) -> (n, -t) for the normal part.
     """
-    x, J, dJ, frame, dframe, k_con, anchor = ws[6], ws[7], ws[8], ws[9], ws[10], ws[16], ws[17]
+    x, J, dJ, frame, dframe, k_con = ws[6], ws[7], ws[8], ws[9], ws[10], ws[16]
     n = J.shape[2]
-    Kt = np.zeros((n, n))
-    Kn = np.zeros((n, n))
+    Kt[:, :] = 0.0
+    Kn[:, :] = 0.0
     for i in range(x.shape[0]):
         k = k_con[i]
         if k == 0.0:
             continue
         c, s = math.cos(frame[i]), math.sin(frame[i])
-        fx, fy = -k * (x[i, 0] - anchor[i, 0]), -k * (x[i, 1] - anchor[i, 1])
+        fx, fy = contact_force(ws, i)
         ft, fn = c * fx + s * fy, -s * fx + c * fy
         for r in range(n):
             jt_r = c * J[i, 0, r] + s * J[i, 1, r]  # (J^T t)_r
@@ -89,22 +95,83 @@ def contact_stiffness_split(ws):
                 jn_q = -s * J[i, 0, q] + c * J[i, 1, q]
                 Kt[r, q] += -(djt + jn_r * da) * ft - jt_r * (fn * da - k * jt_q)
                 Kn[r, q] += -(djn - jt_r * da) * fn - jn_r * (-ft * da - k * jn_q)
+
+
+@njit(cache=True)
+def stiffness_terms_into(rho0, ws):
+    """The five terms of Sect. 3.2.6 and their sum K_M [N*m/rad], kinematics filled.
+
+    Returns the workspace's (N_KTERMS, n, n) scratch: K_psi, K_l, K_rho, K_Et,
+    K_En, K_M. Valid until the next call on ``ws``.
+    """
+    terms = ws[18]  # W_KTERMS
+    joint_stiffness_into(ws, terms[0])
+    dependent_joint_stiffness_into(ws, terms[1])
+    actuator_stiffness_into(rho0, ws, terms[2])
+    contact_stiffness_split_into(ws, terms[3], terms[4])
+    n = terms.shape[1]
+    for i in range(n):
+        for j in range(n):
+            # Summed in this order so K_M is bit-for-bit K_psi + K_l + K_rho + K_Et + K_En.
+            terms[5, i, j] = terms[0, i, j] + terms[1, i, j] + terms[2, i, j] + terms[3, i, j] + terms[4, i, j]
+    return terms
+
+
+@njit(cache=True, inline='always')
+def stiffness_into(rho0, ws):
+    """K_M [N*m/rad] (Sect. 3.2.6) as a view of the workspace's scratch, kinematics filled."""
+    return stiffness_terms_into(rho0, ws)[5]
+
+
+@njit(cache=True)
+def joint_stiffness(ws):
+    """K_psi = diag(k_psi) [N*m/rad] (Sect. 3.2.5)."""
+    n = ws[11].shape[0]
+    K = np.empty((n, n))
+    joint_stiffness_into(ws, K)
+    return K
+
+
+@njit(cache=True)
+def dependent_joint_stiffness(ws):
+    """K_l = G^T K_lambda G + sum_k tau_lambda,k d2 lambda_k / dpsi2 [N*m/rad], Eq. (23)."""
+    n = ws[1].shape[1]
+    K = np.empty((n, n))
+    dependent_joint_stiffness_into(ws, K)
+    return K
+
+
+@njit(cache=True)
+def actuator_stiffness(rho0, ws):
+    """K_rho = d2rho/dpsi2 tau_rho + k_rho H^T H [N*m/rad], Eq. (25)."""
+    n = ws[4].shape[1]
+    K = np.empty((n, n))
+    actuator_stiffness_into(rho0, ws, K)
+    return K
+
+
+@njit(cache=True)
+def contact_stiffness_split(ws):
+    """(K_Et, K_En) [N*m/rad]: derivatives of -J_t^T f_t and -J_n^T f_n, Eq. (24)."""
+    n = ws[7].shape[2]
+    Kt = np.empty((n, n))
+    Kn = np.empty((n, n))
+    contact_stiffness_split_into(ws, Kt, Kn)
     return Kt, Kn
 
 
 @njit(cache=True)
 def stiffness_from_workspace(rho0, ws):
-    """K_M = K_psi + K_l + K_rho + K_Et + K_En [N*m/rad] (Sect. 3.2.6), kinematics filled."""
-    Kt, Kn = contact_stiffness_split(ws)
-    return joint_stiffness(ws) + dependent_joint_stiffness(ws) + actuator_stiffness(rho0, ws) + Kt + Kn
+    """K_M = K_psi + K_l + K_rho + K_Et + K_En [N*m/rad] (Sect. 3.2.6), kinematics filled; a new array."""
+    return stiffness_into(rho0, ws).copy()
 
 
 @njit(cache=True)
 def stiffness_terms(th_p, th_1, rho0, p, state, l_q):
     """(K_psi, K_l, K_rho, K_Et, K_En) [N*m/rad] at psi = (th_p, th_1), each term separately."""
     ws = prepared_workspace(th_p, th_1, p, state, l_q)
-    Kt, Kn = contact_stiffness_split(ws)
-    return joint_stiffness(ws), dependent_joint_stiffness(ws), actuator_stiffness(rho0, ws), Kt, Kn
+    terms = stiffness_terms_into(rho0, ws)
+    return terms[0].copy(), terms[1].copy(), terms[2].copy(), terms[3].copy(), terms[4].copy()
 
 
 @njit(cache=True)
@@ -114,15 +181,20 @@ def generalized_stiffness(th_p, th_1, rho0, p, state, l_q):
     return stiffness_from_workspace(rho0, ws)
 
 
-@njit(cache=True)
-def transmission_from_workspace(rho0, ws, T):
-    """T = K_M^-1 k_rho H^T [rad/m] into ``T`` (Eqs. 7, 11; K_rho0^* = -dS/drho0 = k_rho H^T)."""
-    K = stiffness_from_workspace(rho0, ws)
+@njit(cache=True, inline='always')
+def transmission_from_stiffness(K, ws, T):
+    """T = K^-1 k_rho H^T [rad/m] into ``T`` for a given K_M (2x2, Cramer's rule)."""
     H, k_act = ws[4], ws[15]
     b0, b1 = k_act[0] * H[0, 0], k_act[0] * H[0, 1]
     det = K[0, 0] * K[1, 1] - K[0, 1] * K[1, 0]
     T[0] = (K[1, 1] * b0 - K[0, 1] * b1) / det
     T[1] = (K[0, 0] * b1 - K[1, 0] * b0) / det
+
+
+@njit(cache=True, inline='always')
+def transmission_from_workspace(rho0, ws, T):
+    """T = K_M^-1 k_rho H^T [rad/m] into ``T`` (Eqs. 7, 11; K_rho0^* = -dS/drho0 = k_rho H^T)."""
+    transmission_from_stiffness(stiffness_into(rho0, ws), ws, T)
 
 
 @njit(cache=True)

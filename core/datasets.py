@@ -1,0 +1,533 @@
+"""The files a study writes: Parquet tables and MCAP recordings of each run.
+
+Parquet (pyarrow): one row per sweep point, the columns of ``COLUMNS`` in SI
+units. Each field's metadata holds its ``unit`` and ``description``; the
+schema metadata holds the resolved config (``finger.config``, YAML) and the
+provenance (``finger.provenance``, JSON: tool version, config SHA-256, run,
+measured wall-clock timings). Tables are built column-wise from numpy arrays.
+
+MCAP (the ``mcap`` package), JSON-encoded messages with JSON-schema channels:
+
+* ``/finger/state`` (``finger.State``): the row of the Parquet table;
+* ``/finger/stiffness`` (``finger.Stiffness``): K_psi, K_l, K_rho, K_Et, K_En
+  (Eqs. 23-25, Sect. 3.2.5), their sum K_M [N*m/rad] and T [rad/m];
+* ``/finger/scene`` (``foxglove.SceneUpdate``): the finger's links, joints,
+  contact points and object points (``core.model.layout``), to replay in
+  Foxglove's 3D panel;
+* a metadata record ``finger`` (resolved config + provenance) and the config
+  file as an attachment.
+
+Log time is ``step_index * period`` with ``period`` chosen so that a run
+replays in ``REPLAY_SECONDS``: it depends on the row count only, never on the
+wall clock, so one config gives the same bytes apart from the provenance.
+Runs of more than ``MAX_FRAMES`` rows are decimated on the MCAP channels (every
+k-th row, plus every contact event and the last row); the Parquet table
+always holds every row, and the recording's metadata states k.
+"""
+from __future__ import annotations
+
+import json
+import math
+import re
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+# --- columns -----------------------------------------------------------------
+_F, _I8, _I32, _I64, _B = pa.float64(), pa.int8(), pa.int32(), pa.int64(), pa.bool_()
+
+#: Every column of a run's table: name -> (arrow type, unit, description), in order.
+COLUMNS: dict[str, tuple[pa.DataType, str, str]] = {
+    "step_index": (_I64, "1", "row number in the run, from 0 (MCAP log time derives from it)"),
+    "rho0": (_F, "m", "commanded actuator length rho0"),
+    "rho": (_F, "m", "actual actuator length rho, Eq. (14)"),
+    "theta_p": (_F, "rad", "angle th_p of the first phalanx (generalized coordinate)"),
+    "theta_1": (_F, "rad", "four-bar input angle th_1 (generalized coordinate)"),
+    "theta_2": (_F, "rad", "four-bar angle th_2, Eq. (12)"),
+    "theta_3": (_F, "rad", "four-bar angle th_3, Eq. (12)"),
+    "theta_4": (_F, "rad", "four-bar angle th_4, Eq. (12)"),
+    "theta_q": (_F, "rad", "angle of the second phalanx relative to the first, th_2 + phi - pi"),
+    "theta_qc": (_F, "rad", "th_q at which the second contact is reached, th_qc(th_p) (notes reading 4)"),
+    "contact_state": (_I8, "1", "contact state of Sect. 3.3.1: 0 none, 1 first contact (p), 2 both"),
+    "contact_p": (_B, "1", "contact p (first phalanx) established"),
+    "contact_q": (_B, "1", "contact q (second phalanx) established"),
+    "is_event": (_B, "1", "row inserted at a located contact event (exact KSM only)"),
+    "l_q": (_F, "m", "distance of contact q from joint th_q, frozen at the second contact (0 before)"),
+    "x_p": (_F, "m", "contact point on the first phalanx, x, Eq. (16)"),
+    "y_p": (_F, "m", "contact point on the first phalanx, y, Eq. (16)"),
+    "x_q": (_F, "m", "contact point on the second phalanx, x, Eq. (16)"),
+    "y_q": (_F, "m", "contact point on the second phalanx, y, Eq. (16)"),
+    "f_tp": (_F, "N", "tangential object force at p in the first phalanx's frame, Eqs. (17, 19)"),
+    "f_np": (_F, "N", "normal object force at p (negative = compressive), Eqs. (17, 19)"),
+    "f_tq": (_F, "N", "tangential object force at q in the second phalanx's frame, Eqs. (17, 19)"),
+    "f_nq": (_F, "N", "normal object force at q (negative = compressive), Eqs. (17, 19)"),
+    "margin_p": (_F, "N", "ejection margin at p: -f_np from Eq. (22); < 0 means the contact is lost; NaN before contact p"),
+    "margin_q": (_F, "N", "ejection margin at q: -f_nq from Eq. (22); < 0 means the contact is lost; NaN before contact q"),
+    "tau_rho": (_F, "N", "actuator force k_rho (rho - rho0)"),
+    "event_p": (_F, "rad", "first-contact event function th_p - th_pc (contact where it crosses 0)"),
+    "event_q": (_F, "rad", "second-contact event function th_q - th_qc(th_p)"),
+    "S_p": (_F, "N*m", "static residual S, th_p component, Eq. (21)"),
+    "S_1": (_F, "N*m", "static residual S, th_1 component, Eq. (21)"),
+    "residual_norm": (_F, "N*m", "|S|_inf reported by Newton (KSM); 0 for QSM rows"),
+    "newton_iterations": (_I32, "1", "Newton iterations spent on this row (KSM); 0 for QSM rows"),
+    "K_M_pp": (_F, "N*m/rad", "generalized stiffness K_M, (th_p, th_p) entry, Sect. 3.2.6"),
+    "K_M_p1": (_F, "N*m/rad", "generalized stiffness K_M, (th_p, th_1) entry"),
+    "K_M_11": (_F, "N*m/rad", "generalized stiffness K_M, (th_1, th_1) entry"),
+    "T_p": (_F, "rad/m", "transmission T = d th_p / d rho0 = (K_M^-1 k_rho H^T)_p"),
+    "T_1": (_F, "rad/m", "transmission T = d th_1 / d rho0"),
+}
+
+#: Extra columns of a QSM run: the exact KSM at the same rho0 and the discrepancy.
+REFERENCE_COLUMNS: dict[str, tuple[pa.DataType, str, str]] = {
+    "ksm_theta_p": (_F, "rad", "th_p of the exact KSM (contact events located) at this rho0"),
+    "ksm_theta_1": (_F, "rad", "th_1 of the exact KSM at this rho0"),
+    "ksm_theta_q": (_F, "rad", "th_q of the exact KSM at this rho0"),
+    "ksm_rho": (_F, "m", "rho of the exact KSM at this rho0"),
+    "ksm_contact_state": (_I8, "1", "contact state of the exact KSM at this rho0"),
+    "err_theta_p": (_F, "rad", "discrepancy th_p(QSM) - th_p(KSM) (Fig. 6 plots its absolute value)"),
+    "err_theta_q": (_F, "rad", "discrepancy th_q(QSM) - th_q(KSM)"),
+    "err_rho": (_F, "m", "discrepancy rho(QSM) - rho(KSM)"),
+}
+
+#: Columns of an error study's summary table, one row per QSM step.
+ERROR_COLUMNS: dict[str, tuple[pa.DataType, str, str]] = {
+    "step": (_F, "m", "QSM increment of rho0"),
+    "points": (_I64, "1", "rho0 points of the run (steps + 1)"),
+    "qsm_iterations": (_I64, "1", "QSM iterations (explicit steps) of the run"),
+    "ksm_newton_iterations": (_I64, "1", "Newton iterations of the exact KSM reference at every QSM point"),
+    "max_abs_err_theta_p": (_F, "rad", "max over the run of |th_p(QSM) - th_p(KSM)|"),
+    "final_abs_err_theta_p": (_F, "rad", "|th_p(QSM) - th_p(KSM)| at the last rho0"),
+    "max_abs_err_theta_q": (_F, "rad", "max over the run of |th_q(QSM) - th_q(KSM)|"),
+    "final_abs_err_theta_q": (_F, "rad", "|th_q(QSM) - th_q(KSM)| at the last rho0"),
+    "max_abs_err_rho": (_F, "m", "max over the run of |rho(QSM) - rho(KSM)|"),
+    "final_abs_err_rho": (_F, "m", "|rho(QSM) - rho(KSM)| at the last rho0"),
+    "rho0_at_max_err_theta_p": (_F, "m", "rho0 where |th_p(QSM) - th_p(KSM)| is largest"),
+}
+
+CONFIG_KEY, PROVENANCE_KEY = b"finger.config", b"finger.provenance"
+
+
+def run_columns(sweep, reference=None) -> dict[str, np.ndarray]:
+    """The table of one run as ``COLUMNS`` (and, with ``reference``, ``REFERENCE_COLUMNS``).
+
+    ``sweep`` and ``reference`` are ``core.model.api.Sweep``; ``reference`` is the
+    exact KSM at the same rho0 points (grid rows only), same length as ``sweep``.
+    """
+    c = sweep.columns
+    n = len(sweep)
+    state = c["contact_state"].astype(np.int8)
+    cols = {"step_index": np.arange(n, dtype=np.int64)}
+    for name in COLUMNS:
+        if name == "step_index":
+            continue
+        if name == "contact_p":
+            cols[name] = state >= 1
+        elif name == "contact_q":
+            cols[name] = state >= 2
+        elif name == "contact_state":
+            cols[name] = state
+        else:
+            cols[name] = np.asarray(c[name]).astype(COLUMNS[name][0].to_pandas_dtype())
+    if reference is not None:
+        r = reference.columns
+        if len(reference) != n or not np.array_equal(r["rho0"], c["rho0"]):
+            raise ValueError("the KSM reference is not on the run's rho0 points")
+        cols.update(ksm_theta_p=r["theta_p"], ksm_theta_1=r["theta_1"], ksm_theta_q=r["theta_q"],
+                    ksm_rho=r["rho"], ksm_contact_state=r["contact_state"].astype(np.int8),
+                    err_theta_p=c["theta_p"] - r["theta_p"], err_theta_q=c["theta_q"] - r["theta_q"],
+                    err_rho=c["rho"] - r["rho"])
+    return cols
+
+
+# --- Parquet -----------------------------------------------------------------
+def _spec(name: str):
+    for table in (COLUMNS, REFERENCE_COLUMNS, ERROR_COLUMNS):
+        if name in table:
+            return table[name]
+    raise KeyError(f"column {name!r} is not documented in core.datasets")
+
+
+def arrow_table(columns: dict[str, np.ndarray], *, config_yaml: str, provenance: dict) -> pa.Table:
+    """An Arrow table of ``columns`` with units in the field metadata and the
+    resolved config and provenance in the schema metadata."""
+    fields, arrays = [], []
+    for name, values in columns.items():
+        dtype, unit, description = _spec(name)
+        fields.append(pa.field(name, dtype, nullable=False,
+                               metadata={b"unit": unit.encode(), b"description": description.encode()}))
+        arrays.append(pa.array(np.asarray(values), type=dtype))
+    meta = {CONFIG_KEY: config_yaml.encode(),
+            PROVENANCE_KEY: json.dumps(provenance, sort_keys=True).encode()}
+    return pa.Table.from_arrays(arrays, schema=pa.schema(fields, metadata=meta))
+
+
+def write_parquet(path: str | Path, columns: dict[str, np.ndarray], *, config_yaml: str,
+                  provenance: dict) -> int:
+    """Write ``columns`` as a Parquet file at ``path``; returns the row count."""
+    table = arrow_table(columns, config_yaml=config_yaml, provenance=provenance)
+    pq.write_table(table, str(path), compression="zstd")
+    return table.num_rows
+
+
+def parquet_units(path: str | Path) -> dict[str, str]:
+    """Column name -> unit, from a Parquet file's field metadata."""
+    schema = pq.read_schema(str(path))
+    return {f.name: f.metadata[b"unit"].decode() for f in schema}
+
+
+def parquet_metadata(path: str | Path) -> tuple[str, dict]:
+    """(resolved config YAML, provenance dict) stored in a Parquet file's schema."""
+    meta = pq.read_schema(str(path)).metadata
+    return meta[CONFIG_KEY].decode(), json.loads(meta[PROVENANCE_KEY])
+
+
+# --- MCAP --------------------------------------------------------------------
+REPLAY_SECONDS = 20.0
+MAX_FRAMES = 10_000
+TOPIC_STATE, TOPIC_STIFFNESS, TOPIC_SCENE = "/finger/state", "/finger/stiffness", "/finger/scene"
+FRAME_ID = "finger_base"
+STIFFNESS_TERMS = ("K_psi", "K_l", "K_rho", "K_Et", "K_En")  # order of stiffness_terms_rows
+
+
+def log_period_ns(rows: int) -> int:
+    """Log-time spacing of consecutive rows [ns]: the run lasts REPLAY_SECONDS."""
+    return max(1, int(round(REPLAY_SECONDS * 1e9 / max(1, rows - 1))))
+
+
+def frame_rows(is_event: np.ndarray, max_frames: int = MAX_FRAMES) -> tuple[np.ndarray, int]:
+    """Indices of the rows recorded on the MCAP channels, and the stride k.
+
+    Every row when there are at most ``max_frames + 1``; otherwise every k-th
+    row, every event row and the last row.
+    """
+    n = is_event.shape[0]
+    stride = max(1, math.ceil((n - 1) / max_frames))
+    keep = np.zeros(n, dtype=bool)
+    keep[::stride] = True
+    keep |= is_event.astype(bool)
+    keep[-1] = True
+    return np.flatnonzero(keep), stride
+
+
+def _json_type(dtype: pa.DataType) -> Any:
+    if pa.types.is_boolean(dtype):
+        return "boolean"
+    if pa.types.is_integer(dtype):
+        return "integer"
+    return ["number", "null"]  # NaN (undefined) is written as null
+
+
+def state_schema(names) -> dict:
+    """JSON schema of a ``finger.State`` message (one run row, SI units)."""
+    props = {}
+    for name in names:
+        dtype, unit, description = _spec(name)
+        props[name] = {"type": _json_type(dtype), "description": f"{description} [{unit}]"}
+    return {"title": "finger.State", "type": "object", "properties": props,
+            "required": list(names), "additionalProperties": False}
+
+
+def _matrix_schema(description: str) -> dict:
+    row = {"type": "array", "items": {"type": ["number", "null"]}, "minItems": 2, "maxItems": 2}
+    return {"type": "array", "items": row, "minItems": 2, "maxItems": 2, "description": description}
+
+
+def stiffness_schema() -> dict:
+    """JSON schema of a ``finger.Stiffness`` message: the terms of K_M and T."""
+    props = {
+        "step_index": {"type": "integer", "description": "row number in the run [1]"},
+        "rho0": {"type": "number", "description": "commanded actuator length [m]"},
+        "K_psi": _matrix_schema("joint stiffness of th_p, th_1 [N*m/rad]"),
+        "K_l": _matrix_schema("dependent joints th_2..th_4 through G, Eq. (23) [N*m/rad]"),
+        "K_rho": _matrix_schema("actuator, Eq. (25) [N*m/rad]"),
+        "K_Et": _matrix_schema("object, tangential part, Eq. (24) [N*m/rad]"),
+        "K_En": _matrix_schema("object, normal part, Eq. (24) [N*m/rad]"),
+        "K_M": _matrix_schema("generalized stiffness K_M, the sum of the five terms [N*m/rad]"),
+        "T": {"type": "array", "items": {"type": ["number", "null"]}, "minItems": 2, "maxItems": 2,
+              "description": "transmission T = d psi / d rho0 = (d th_p, d th_1)/d rho0 [rad/m]"},
+    }
+    return {"title": "finger.Stiffness", "type": "object", "properties": props,
+            "required": list(props), "additionalProperties": False}
+
+
+def _obj(props: dict, title: str | None = None, required=None) -> dict:
+    out = {"type": "object", "properties": props}
+    if title:
+        out["title"] = title
+    out["required"] = list(props) if required is None else list(required)
+    return out
+
+
+def scene_update_schema() -> dict:
+    """JSON schema of the ``foxglove.SceneUpdate`` messages written here.
+
+    It describes the fields these messages use (entities with line, sphere and
+    text primitives), with the names and types of Foxglove's SceneUpdate.
+    """
+    num = {"type": "number"}
+    vec3 = _obj({"x": num, "y": num, "z": num}, "foxglove.Vector3")
+    quat = _obj({"x": num, "y": num, "z": num, "w": num}, "foxglove.Quaternion")
+    pose = _obj({"position": vec3, "orientation": quat}, "foxglove.Pose")
+    color = _obj({"r": num, "g": num, "b": num, "a": num}, "foxglove.Color")
+    time = _obj({"sec": {"type": "integer", "minimum": 0},
+                 "nsec": {"type": "integer", "minimum": 0, "maximum": 999_999_999}}, "time")
+    duration = _obj({"sec": {"type": "integer"},
+                     "nsec": {"type": "integer", "minimum": 0, "maximum": 999_999_999}}, "duration")
+    line = _obj({"type": {"type": "integer", "enum": [0, 1, 2]}, "pose": pose, "thickness": num,
+                 "scale_invariant": {"type": "boolean"}, "points": {"type": "array", "items": vec3},
+                 "color": color, "colors": {"type": "array", "items": color},
+                 "indices": {"type": "array", "items": {"type": "integer", "minimum": 0}}},
+                "foxglove.LinePrimitive")
+    sphere = _obj({"pose": pose, "size": vec3, "color": color}, "foxglove.SpherePrimitive")
+    text = _obj({"pose": pose, "billboard": {"type": "boolean"}, "font_size": num,
+                 "scale_invariant": {"type": "boolean"}, "color": color, "text": {"type": "string"}},
+                "foxglove.TextPrimitive")
+    empty = {"type": "array", "maxItems": 0}
+    kv = _obj({"key": {"type": "string"}, "value": {"type": "string"}}, "foxglove.KeyValuePair")
+    entity = _obj({
+        "timestamp": time, "frame_id": {"type": "string"}, "id": {"type": "string"},
+        "lifetime": duration, "frame_locked": {"type": "boolean"},
+        "metadata": {"type": "array", "items": kv},
+        "arrows": empty, "cubes": empty, "spheres": {"type": "array", "items": sphere},
+        "cylinders": empty, "lines": {"type": "array", "items": line}, "triangles": empty,
+        "texts": {"type": "array", "items": text}, "models": empty,
+    }, "foxglove.SceneEntity")
+    deletion = _obj({"timestamp": time, "type": {"type": "integer", "enum": [0, 1]},
+                     "id": {"type": "string"}}, "foxglove.SceneEntityDeletion")
+    return _obj({"deletions": {"type": "array", "items": deletion},
+                 "entities": {"type": "array", "items": entity}}, "foxglove.SceneUpdate")
+
+
+class _JsonTemplate:
+    """A JSON document with slots, filled once per message.
+
+    Built from a document whose slot leaves are the strings ``"@name@"``
+    (``slot(name)``); ``fill`` puts JSON literals (``literals``) in the slots in
+    order of appearance. Writing 10^4-10^5 messages this way is several times
+    faster than ``json.dumps`` per message, and gives the same text.
+    """
+
+    _SLOT = re.compile(r'"@(\w+)@"')
+
+    def __init__(self, document: dict):
+        text = json.dumps(document, separators=(",", ":")).replace("%", "%%")
+        self.names = self._SLOT.findall(text)
+        self.text = self._SLOT.sub("%s", text)
+
+    def messages(self, literal_columns: dict[str, list[str]]):
+        """One message (bytes) per row of ``literal_columns`` (slot name -> literals)."""
+        for values in zip(*(literal_columns[n] for n in self.names)):
+            yield (self.text % values).encode()
+
+
+def slot(name: str) -> str:
+    """A slot of a ``_JsonTemplate`` document."""
+    return f"@{name}@"
+
+
+def literals(values: np.ndarray) -> list[str]:
+    """JSON literals of an array: booleans, integers, floats (NaN and inf as null)."""
+    values = np.asarray(values)
+    if values.dtype.kind == "b":
+        return ["true" if v else "false" for v in values.tolist()]
+    if values.dtype.kind in "iu":
+        return [str(v) for v in values.tolist()]
+    return [repr(v) if math.isfinite(v) else "null" for v in values.tolist()]
+
+
+def _state_messages(columns: dict[str, np.ndarray], rows: np.ndarray):
+    """``finger.State`` messages of the selected rows: every column of the table."""
+    template = _JsonTemplate({name: slot(name) for name in columns})
+    return template.messages({n: literals(np.asarray(columns[n])[rows]) for n in columns})
+
+
+def _matrix_slots(name: str) -> list:
+    return [[slot(f"{name}_00"), slot(f"{name}_01")], [slot(f"{name}_10"), slot(f"{name}_11")]]
+
+
+def _stiffness_messages(columns, terms: np.ndarray, rows: np.ndarray):
+    """``finger.Stiffness`` messages of the selected rows; ``terms`` is
+    ``stiffness_terms_rows`` of those rows, (n, 5, 2, 2) [N*m/rad]."""
+    doc = {"step_index": slot("step_index"), "rho0": slot("rho0")}
+    doc.update({name: _matrix_slots(name) for name in (*STIFFNESS_TERMS, "K_M")})
+    doc["T"] = [slot("T_p"), slot("T_1")]
+    mats = dict(zip(STIFFNESS_TERMS, np.moveaxis(terms, 1, 0)))
+    mats["K_M"] = terms.sum(axis=1)
+    values = {"step_index": literals(rows.astype(np.int64)),
+              "rho0": literals(columns["rho0"][rows]),
+              "T_p": literals(columns["T_p"][rows]), "T_1": literals(columns["T_1"][rows])}
+    for name, m in mats.items():
+        for i in range(2):
+            for j in range(2):
+                values[f"{name}_{i}{j}"] = literals(m[:, i, j])
+    return _JsonTemplate(doc).messages(values)
+
+
+# Scene colours (r, g, b, a).
+_LINK, _ACTUATOR, _JOINT = (0.25, 0.25, 0.3, 1.0), (0.1, 0.4, 0.9, 1.0), (0.1, 0.1, 0.1, 1.0)
+_OPEN, _TOUCH, _OBJECT = (0.6, 0.6, 0.6, 1.0), (0.1, 0.7, 0.2, 1.0), (0.85, 0.15, 0.15, 1.0)
+_STATE_NAMES = {0: "no contact", 1: "first contact", 2: "both contacts"}
+_JOINT_POINTS = ("O", "pivot_d", "distal", "b_c", "c_d", "attach", "ground")
+#: (point, diameter [m], colour, established from contact state) of the contact and object points.
+_MARKERS = (("x_p", 0.003, None, 1), ("x_q", 0.003, None, 2),
+            ("p_c", 0.002, _OBJECT, None), ("q_c", 0.002, _OBJECT, None))
+
+
+def _color(c) -> dict:
+    return {"r": c[0], "g": c[1], "b": c[2], "a": c[3]}
+
+
+_ORIENTATION = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
+_IDENTITY = {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "orientation": _ORIENTATION}
+
+
+def _pt(name: str) -> dict:
+    return {"x": slot(f"x_{name}"), "y": slot(f"y_{name}"), "z": 0.0}
+
+
+def _sphere(name: str, diameter: float, color) -> dict:
+    return {"pose": {"position": _pt(name), "orientation": _ORIENTATION},
+            "size": {"x": diameter, "y": diameter, "z": diameter}, "color": color}
+
+
+def _line_list(pairs, color, thickness: float) -> dict:
+    """A LINE_LIST (type 2): one segment per pair of points."""
+    return {"type": 2, "pose": _IDENTITY, "thickness": thickness, "scale_invariant": False,
+            "points": [_pt(n) for pair in pairs for n in pair], "color": _color(color),
+            "colors": [], "indices": []}
+
+
+def scene_document() -> dict:
+    """The ``foxglove.SceneUpdate`` of one row, with slots for what moves.
+
+    One entity ``finger`` in frame ``finger_base``: the bars of
+    ``core.model.layout.LINKS`` (the actuator rho in blue), the joints, the
+    contact points x_p and x_q (grey, green once established) and the object
+    points p_c and q_c (red), and a label with rho0 and the contact state.
+    """
+    from core.model.layout import LINKS
+
+    bars = [(i, j) for name, i, j in LINKS if name != "rho"]
+    actuator = [(i, j) for name, i, j in LINKS if name == "rho"]
+    spheres = [_sphere(n, 0.0025, _color(_JOINT)) for n in _JOINT_POINTS]
+    spheres += [_sphere(n, d, _color(c) if c else slot(f"color_{n}")) for n, d, c, _ in _MARKERS]
+    text = {"pose": {"position": {"x": 0.0, "y": -0.01, "z": 0.0}, "orientation": _ORIENTATION},
+            "billboard": True, "font_size": 14.0, "scale_invariant": True,
+            "color": _color(_JOINT), "text": slot("label")}
+    entity = {"timestamp": {"sec": slot("sec"), "nsec": slot("nsec")}, "frame_id": FRAME_ID,
+              "id": "finger", "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False,
+              "metadata": [], "arrows": [], "cubes": [], "spheres": spheres, "cylinders": [],
+              "lines": [_line_list(bars, _LINK, 0.0015), _line_list(actuator, _ACTUATOR, 0.001)],
+              "triangles": [], "texts": [text], "models": []}
+    return {"deletions": [], "entities": [entity]}
+
+
+def scene_points(columns, p: np.ndarray, rows: np.ndarray, distal_length: float) -> dict:
+    """Positions [m] of every drawn point at the selected rows: name -> (n, 2).
+
+    From ``core.model.layout.joint_positions`` (reading 12 of the notes); x_q
+    uses the row's frozen l_q once the second contact is established.
+    """
+    from core.model.layout import joint_positions
+
+    th_p, th_1, l_q = columns["theta_p"][rows], columns["theta_1"][rows], columns["l_q"][rows]
+    frames = [joint_positions(float(a), float(b), p, distal_length=distal_length,
+                              l_q=float(c) if c > 0 else None)
+              for a, b, c in zip(th_p, th_1, l_q)]
+    return {name: np.array([f[name] for f in frames]).reshape(-1, 2) for name in frames[0]}
+
+
+def _scene_messages(columns, p: np.ndarray, rows: np.ndarray, period: int, distal_length: float):
+    """``foxglove.SceneUpdate`` messages of the selected rows."""
+    points = scene_points(columns, p, rows, distal_length)
+    values = {}
+    for name, xy in points.items():
+        values[f"x_{name}"], values[f"y_{name}"] = literals(xy[:, 0]), literals(xy[:, 1])
+    state = columns["contact_state"][rows]
+    colors = {True: json.dumps(_color(_TOUCH)), False: json.dumps(_color(_OPEN))}
+    for name, _, _, needs in _MARKERS:
+        if needs is not None:
+            values[f"color_{name}"] = [colors[bool(s >= needs)] for s in state.tolist()]
+    values["label"] = [json.dumps(f"rho0 = {r * 1e3:.4f} mm, {_STATE_NAMES.get(s, s)}")
+                       for r, s in zip(columns["rho0"][rows].tolist(), state.tolist())]
+    stamps = rows.astype(np.int64) * period
+    values["sec"] = literals(stamps // 1_000_000_000)
+    values["nsec"] = literals(stamps % 1_000_000_000)
+    return _JsonTemplate(scene_document()).messages(values)
+
+
+def write_mcap(path: str | Path, columns: dict[str, np.ndarray], rows_psi: np.ndarray,
+               p: np.ndarray, *, config_yaml: str, config_text: str, config_name: str,
+               provenance: dict, distal_length: float, tool: str) -> dict:
+    """Write one run as an MCAP recording at ``path``.
+
+    ``columns`` is ``run_columns``'s table; ``rows_psi`` the sweep's raw rows
+    (``Sweep.rows``) from which the stiffness terms are evaluated; ``p`` the
+    design vector; ``distal_length`` the drawn second phalanx [m]. Returns what
+    was recorded: message counts per topic, the stride and the log period [ns].
+    """
+    from mcap.writer import CompressionType, Writer
+
+    from core.model.points import stiffness_terms_rows
+
+    n = len(columns["rho0"])
+    rows, stride = frame_rows(columns["is_event"])
+    period = log_period_ns(n)
+    terms = stiffness_terms_rows(np.ascontiguousarray(rows_psi[rows]), p)
+    info = {"stride": stride, "log_period_ns": period, "rows": n, "frames": int(rows.size),
+            "topics": [TOPIC_STATE, TOPIC_STIFFNESS, TOPIC_SCENE]}
+    with open(path, "wb") as f:
+        writer = Writer(f, compression=CompressionType.ZSTD)
+        writer.start(profile="", library=tool)
+        channels = {}
+        for topic, name, schema in ((TOPIC_STATE, "finger.State", state_schema(list(columns))),
+                                    (TOPIC_STIFFNESS, "finger.Stiffness", stiffness_schema()),
+                                    (TOPIC_SCENE, "foxglove.SceneUpdate", scene_update_schema())):
+            sid = writer.register_schema(name=name, encoding="jsonschema",
+                                         data=json.dumps(schema, sort_keys=True).encode())
+            channels[topic] = writer.register_channel(
+                topic=topic, message_encoding="json", schema_id=sid,
+                metadata={"stride": str(stride), "log_period_ns": str(period)})
+        streams = ((TOPIC_STATE, _state_messages(columns, rows)),
+                   (TOPIC_STIFFNESS, _stiffness_messages(columns, terms, rows)),
+                   (TOPIC_SCENE, _scene_messages(columns, p, rows, period, distal_length)))
+        for topic, messages in streams:
+            for i, data in zip(rows, messages):
+                t = int(i) * period
+                writer.add_message(channel_id=channels[topic], log_time=t, publish_time=t,
+                                   data=data, sequence=int(i))
+        writer.add_metadata("finger", {
+            "config": config_yaml,
+            "provenance": json.dumps(provenance, sort_keys=True),
+            "recording": json.dumps(info, sort_keys=True),
+        })
+        writer.add_attachment(create_time=0, log_time=0, name=config_name,
+                              media_type="application/yaml", data=config_text.encode())
+        writer.finish()
+    return info
+
+
+def read_mcap(path: str | Path) -> dict:
+    """Everything in a recording written by ``write_mcap``, decoded.
+
+    Returns {"schemas": topic -> JSON schema, "messages": topic -> list of
+    (log_time [ns], message dict), "metadata": name -> dict, "attachments":
+    name -> bytes}.
+    """
+    from mcap.reader import make_reader
+
+    out = {"schemas": {}, "messages": {}, "metadata": {}, "attachments": {}}
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        for schema, channel, message in reader.iter_messages(log_time_order=False):
+            out["schemas"].setdefault(channel.topic, json.loads(schema.data))
+            out["messages"].setdefault(channel.topic, []).append(
+                (message.log_time, json.loads(message.data)))
+        for record in reader.iter_metadata():
+            out["metadata"][record.name] = dict(record.metadata)
+        for attachment in reader.iter_attachments():
+            out["attachments"][attachment.name] = attachment.data
+    return out

@@ -1,0 +1,668 @@
+"""Studies: the runs a researcher asks for, computed, timed and written to disk.
+
+* ``run_sweep``: the rho0 sweep of a config for some mechanisms, with the KSM
+  (exact contact events by default, or the paper's end-of-step switching) or
+  the paper's QSM at given steps; every QSM run carries the exact KSM at each
+  of its points as reference.
+* ``run_error_study``: the paper's Fig. 6 study, one QSM run per step, each
+  with the exact KSM at every QSM point, the discrepancies of th_p, th_q and
+  rho, the iteration counts and the measured wall time of every run.
+* ``sweep_study`` / ``error_study``: the same, written as Parquet + MCAP with a
+  manifest (``core.output``), refusing to overwrite before any work is done.
+* ``check_config``: the diagnostics of ``finger check``.
+
+Model failures become one-line errors naming the config file and the
+mechanism: a sweep leaving the four-bar workspace is invalid input
+(``ConfigError`` on ``sweep.rho0_stop``), Newton failing is a ``StudyFailed``
+(a ``ModelError``). Wall-clock times are measured with ``time.perf_counter``
+after a warm-up call (so numba's compilation is not counted) and go only into
+provenance and the manifest, never into data columns. Units: SI, radians.
+"""
+from __future__ import annotations
+
+import datetime as _dt
+import math
+import os
+import platform
+import sys
+import time
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import yaml
+
+from core.config import ConfigError, StudyConfig
+from core.model.errors import ModelError, WorkspaceExit
+
+#: Models a sweep can run (the CLI's ``--model`` choices).
+MODELS = {
+    "ksm": "kinemastatic model: exact equilibrium at every rho0 (Sect. 3.3.2)",
+    "qsm": "quasi-static model: explicit steps along T, end-of-step contact test (Sect. 3.3.3)",
+}
+#: KSM contact switching modes (the CLI's ``--switching`` choices) -> ``exact`` flag.
+SWITCHING = {"exact": True, "paper": False}
+#: The paper's printed four-bar workspace [rad] (Sect. 3.2.1; notes reading 7).
+PAPER_WORKSPACE = (0.9818, 1.8177)
+#: Largest QSM run accepted [points]: 2e6 rows x ~45 columns is ~0.7 GB in memory.
+MAX_POINTS = 2_000_001
+#: Mechanism run by ``finger error-study`` when none is named (Fig. 6).
+DEFAULT_ERROR_MECHANISM = "a"
+
+Progress = Callable[[str], None]  # called with a short label after each unit of work
+
+
+class StudyInputError(ValueError):
+    """A study request that cannot be run as given (a step, a mechanism name): exit 2."""
+
+
+class StudyFailed(ModelError):
+    """A run whose model failed numerically (Newton), named by config file and mechanism."""
+
+    def __init__(self, file: str, mechanism: str, model: str, cause: ModelError):
+        self.file, self.mechanism, self.model, self.cause = file, mechanism, model, cause
+        super().__init__(f"{file}: mechanism {mechanism} ({model}): {cause}")
+
+
+# --- paths and versions ------------------------------------------------------
+def tool_version() -> str:
+    from core import __version__
+    return __version__
+
+
+def default_config_path() -> Path:
+    """The paper's config, ``configs/paper.yaml``.
+
+    Looked up in the source tree next to the package (editable install, repo
+    checkout), then as installed data (``<prefix>/share/finger/configs``).
+    """
+    here = Path(__file__).resolve().parent
+    candidates = [here.parent / "configs" / "paper.yaml", here / "configs" / "paper.yaml",
+                  Path(sys.prefix) / "share" / "finger" / "configs" / "paper.yaml"]
+    for path in candidates:
+        if path.is_file():
+            return path
+    raise StudyInputError("the paper's config (configs/paper.yaml) is not installed; "
+                          "give a CONFIG file")
+
+
+def machine_info() -> dict:
+    """Where the timings were measured: CPU model, core count, Python and library versions."""
+    import numba
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            names = [line.split(":", 1)[1].strip() for line in f if line.startswith("model name")]
+        cpu = names[0] if names else cpu
+    except OSError:
+        pass
+    return {"cpu": cpu, "cores": os.cpu_count(), "platform": platform.platform(),
+            "python": platform.python_version(), "numpy": np.__version__,
+            "numba": numba.__version__}
+
+
+def step_label(step: float) -> str:
+    """A QSM step [m] as used in file names: 2e-4 -> '0.2mm', 2e-5 -> '20um', 2e-7 -> '0.2um'."""
+    for unit, scale, lower in (("mm", 1e-3, 1e-4), ("um", 1e-6, 1e-7), ("nm", 1e-9, 0.0)):
+        if step >= lower:
+            return f"{float(f'{step / scale:.12g}'):g}{unit}"
+    return f"{step:g}m"
+
+
+# --- results -----------------------------------------------------------------
+@dataclass
+class RunResult:
+    """One run along rho0 and how long it took.
+
+    ``sweep`` is the model's ``core.model.api.Sweep``; for a QSM run
+    ``reference`` is the exact KSM at the same rho0 points (grid rows only).
+    ``wall_time`` and ``reference_wall_time`` [s] are measured, warm.
+    """
+
+    kind: str  # "ksm" or "qsm"
+    mechanism: str
+    model: str  # "ksm-exact", "ksm-paper" or "qsm-paper"
+    step: float | None  # QSM increment of rho0 [m]; None for the KSM
+    sweep: object
+    wall_time: float
+    reference: object | None = None
+    reference_wall_time: float | None = None
+
+    @property
+    def name(self) -> str:
+        """File stem of the run: ksm_a, ksm_a_paper, qsm_a_20um."""
+        if self.kind == "qsm":
+            return f"qsm_{self.mechanism}_{step_label(self.step)}"
+        return f"ksm_{self.mechanism}" + ("" if self.model == "ksm-exact" else "_paper")
+
+    @property
+    def rows(self) -> int:
+        return len(self.sweep)
+
+    @property
+    def iterations(self) -> int:
+        """QSM: explicit steps (points - 1). KSM: Newton iterations of the whole sweep."""
+        if self.kind == "qsm":
+            return self.rows - 1
+        return int(self.sweep["newton_iterations"].sum())
+
+    @property
+    def reference_iterations(self) -> int | None:
+        """Newton iterations of the KSM reference, if any."""
+        if self.reference is None:
+            return None
+        return int(self.reference["newton_iterations"].sum())
+
+    @cached_property
+    def columns(self) -> dict[str, np.ndarray]:
+        """The run's table (``core.datasets.run_columns``)."""
+        from core.datasets import run_columns
+        return run_columns(self.sweep, self.reference)
+
+    def discrepancy(self) -> dict[str, np.ndarray]:
+        """QSM - KSM at every point: theta_p [rad], theta_q [rad], rho [m]."""
+        if self.reference is None:
+            raise ValueError(f"run {self.name} has no KSM reference")
+        return {k: self.sweep[k] - self.reference[k] for k in ("theta_p", "theta_q", "rho")}
+
+    def timings(self) -> dict:
+        """Measured wall times [s] and iteration counts, for provenance and the manifest."""
+        out = {"wall_s": self.wall_time, "iterations": self.iterations}
+        if self.reference is not None:
+            out.update(reference_wall_s=self.reference_wall_time,
+                       reference_iterations=self.reference_iterations)
+        return out
+
+
+@dataclass
+class ErrorStudy:
+    """The QSM runs of an error study (one per step), each with its KSM reference."""
+
+    mechanism: str
+    runs: list[RunResult]
+    warmup_time: float = 0.0
+
+    @property
+    def steps(self) -> list[float]:
+        return [r.step for r in self.runs]
+
+    def summary_columns(self) -> dict[str, np.ndarray]:
+        """One row per step (``core.datasets.ERROR_COLUMNS``): counts and error measures."""
+        rows = []
+        for run in self.runs:
+            err = {k: np.abs(v) for k, v in run.discrepancy().items()}
+            worst = int(np.argmax(err["theta_p"]))
+            rows.append({
+                "step": run.step, "points": run.rows, "qsm_iterations": run.iterations,
+                "ksm_newton_iterations": run.reference_iterations,
+                "max_abs_err_theta_p": err["theta_p"].max(),
+                "final_abs_err_theta_p": err["theta_p"][-1],
+                "max_abs_err_theta_q": err["theta_q"].max(),
+                "final_abs_err_theta_q": err["theta_q"][-1],
+                "max_abs_err_rho": err["rho"].max(), "final_abs_err_rho": err["rho"][-1],
+                "rho0_at_max_err_theta_p": run.sweep["rho0"][worst],
+            })
+        return {k: np.array([r[k] for r in rows]) for k in rows[0]} if rows else {}
+
+    def timings(self) -> list[dict]:
+        """Per step: step [m], points, QSM and KSM iterations and wall times [s]."""
+        return [{"step": r.step, "points": r.rows, **r.timings()} for r in self.runs]
+
+
+# --- validation --------------------------------------------------------------
+def _raw(config: StudyConfig) -> dict:
+    try:
+        data = yaml.safe_load(config.text)
+    except yaml.YAMLError:
+        data = None
+    return data if isinstance(data, dict) else {}
+
+
+def _source(config: StudyConfig, mechanism: str, section: str, key: str) -> tuple[str, object]:
+    """Dotted key and raw value of a finger quantity as the file states it:
+    the mechanism's override if it has one, else the base finger's."""
+    raw = _raw(config)
+    over = ((raw.get("mechanisms") or {}).get(mechanism) or {}).get(section) or {}
+    if isinstance(over, dict) and key in over:
+        return f"mechanisms.{mechanism}.{section}.{key}", over[key]
+    base = ((raw.get("finger") or {}).get(section) or {})
+    return f"finger.{section}.{key}", base.get(key) if isinstance(base, dict) else None
+
+
+def _sweep_key(config: StudyConfig, rho0: float) -> tuple[str, object]:
+    """The sweep bound to blame for a failure at ``rho0`` [m], with its raw value."""
+    sweep = _raw(config).get("sweep") or {}
+    key = "rho0_start" if rho0 <= config.sweep.rho0_start else "rho0_stop"
+    return f"sweep.{key}", sweep.get(key) if isinstance(sweep, dict) else None
+
+
+def select_mechanisms(config: StudyConfig, names=None) -> list[str]:
+    """The mechanisms named (all of the config's by default), checked to exist."""
+    if not names:
+        return list(config.mechanisms)
+    for name in names:
+        if name not in config.mechanisms:
+            raise ConfigError(str(config.path), f"mechanisms.{name}",
+                              f"no such mechanism; this config has: {', '.join(config.mechanisms)}")
+    return list(dict.fromkeys(names))
+
+
+def reach_problems(config: StudyConfig, mechanism: str) -> list[ConfigError]:
+    """What the finger cannot reach, each a ConfigError naming the key (empty if none).
+
+    * th_10 must lie inside the four-bar workspace (Eq. 12), where the finger starts;
+    * p_c must lie on the first phalanx: l_p = |p_c| <= m = h + e (Eq. 16);
+    * q_c: at the first contact (th_p = th_pc), the angle th_qc at which the
+      second phalanx meets q_c (wrapped to (-pi, pi], as the contact rule uses
+      it) must be within the range of th_q = th_2 + phi - pi over the
+      workspace, or the second phalanx never meets q_c.
+    """
+    p = config.mechanisms[mechanism].design.as_vector()
+    problems = []
+    for check in (_rest_angle_problem, _first_contact_problem, _second_contact_problem):
+        found = check(p)  # (section, key, message) or None
+        if found:
+            section, key, message = found
+            dotted, value = _source(config, mechanism, section, key)
+            problems.append(ConfigError(str(config.path), dotted,
+                                        f"mechanism {mechanism}: {message}", value))
+    return problems
+
+
+def _rest_angle_problem(p):
+    from core.model.design import I_TH10
+    from core.model.qg2011 import four_bar_workspace
+
+    lo, hi = four_bar_workspace(p)
+    if not lo < p[I_TH10] < hi:
+        return ("rest_angles", "th_10", f"th_10 = {p[I_TH10]:.4f} rad is outside the four-bar "
+                                        f"workspace [{lo:.4f}, {hi:.4f}] rad")
+    return None
+
+
+def _first_contact_problem(p):
+    from core.model.design import I_LP, I_M
+
+    if p[I_LP] > p[I_M]:
+        return ("object", "p_c", f"the first phalanx cannot reach p_c: |p_c| = "
+                                 f"{p[I_LP] * 1e3:.4g} mm exceeds its length m = h + e = "
+                                 f"{p[I_M] * 1e3:.4g} mm")
+    return None
+
+
+def _second_contact_problem(p):
+    from core.model.design import I_PHI, I_THPC
+    from core.model.qg2011 import four_bar, four_bar_workspace, second_contact_angle, wrap_angle
+
+    lo, hi = four_bar_workspace(p)
+    th_1 = np.linspace(lo, hi, 2001)[1:-1]
+    th_q = np.array([four_bar(t, p)[0] for t in th_1]) + p[I_PHI] - math.pi
+    q_lo, q_hi = float(np.nanmin(th_q)), float(np.nanmax(th_q))
+    th_qc = wrap_angle(second_contact_angle(p[I_THPC], p))
+    if not q_lo <= th_qc <= q_hi:
+        return ("object", "q_c", f"the second phalanx cannot reach q_c: it needs th_q = "
+                                 f"{th_qc:.4f} rad at the first contact, the four-bar allows "
+                                 f"[{q_lo:.4f}, {q_hi:.4f}] rad")
+    return None
+
+
+def validate(config: StudyConfig, mechanisms) -> None:
+    """Raise the first reach problem of any of ``mechanisms`` (ConfigError, exit 2)."""
+    for name in mechanisms:
+        problems = reach_problems(config, name)
+        if problems:
+            raise problems[0]
+
+
+def qsm_points(config: StudyConfig, step: float) -> np.ndarray:
+    """The QSM grid [m] of a step over the config's sweep; StudyInputError if unusable."""
+    from core.model.api import qsm_grid
+
+    start, stop = config.sweep.rho0_start, config.sweep.rho0_stop
+    if not (step > 0 and math.isfinite(step)):
+        raise StudyInputError(f"QSM step {step!r} m: must be a positive length")
+    n = round((stop - start) / step) + 1
+    if n < 2:
+        raise StudyInputError(f"QSM step {step_label(step)} is larger than the sweep "
+                              f"{start * 1e3:g}..{stop * 1e3:g} mm of {config.path}")
+    if n > MAX_POINTS:
+        raise StudyInputError(f"QSM step {step_label(step)} gives {n} points over the sweep "
+                              f"of {config.path}; at most {MAX_POINTS} are allowed")
+    return qsm_grid(start, stop, step)
+
+
+# --- running -----------------------------------------------------------------
+def _timed(fn, *args, **kwargs):
+    t0 = time.perf_counter()
+    out = fn(*args, **kwargs)
+    return out, time.perf_counter() - t0
+
+
+def _model_call(config: StudyConfig, mechanism: str, model: str, fn, *args, **kwargs):
+    """Call the model, turning its failures into errors naming file and mechanism."""
+    try:
+        return _timed(fn, *args, **kwargs)
+    except WorkspaceExit as exc:
+        key, value = _sweep_key(config, exc.rho0)
+        raise ConfigError(str(config.path), key, f"mechanism {mechanism} ({model}): {exc}",
+                          value) from exc
+    except ModelError as exc:  # EquilibriumNotFound and any other numerical failure
+        raise StudyFailed(str(config.path), mechanism, model, exc) from exc
+
+
+def warm_up(p: np.ndarray) -> float:
+    """Compile (or load from numba's cache) every kernel a study uses; returns the time [s]."""
+    from core.model.api import ksm_sweep, qsm_sweep
+    from core.model.points import stiffness_terms_rows
+
+    t0 = time.perf_counter()
+    grid = np.array([0.015, 0.0151, 0.0152])
+    try:
+        ksm_sweep(p, grid, exact=True)
+        ksm_sweep(p, grid, exact=False)
+        qsm = qsm_sweep(p, grid)
+        stiffness_terms_rows(qsm.rows, p)
+    except ModelError:
+        pass  # a design that fails here fails again, and is reported, in the timed run
+    return time.perf_counter() - t0
+
+
+def run_ksm(config: StudyConfig, mechanism: str, *, exact: bool = True) -> RunResult:
+    """The KSM along the config's rho0 grid for one mechanism."""
+    from core.model.api import ksm_sweep
+
+    p = config.mechanisms[mechanism].design.as_vector()
+    model = "ksm-exact" if exact else "ksm-paper"
+    sweep, wall = _model_call(config, mechanism, model, ksm_sweep, p,
+                              config.sweep.rho0_grid(), exact=exact)
+    return RunResult("ksm", mechanism, model, None, sweep, wall)
+
+
+def run_qsm(config: StudyConfig, mechanism: str, step: float) -> RunResult:
+    """The paper's QSM at ``step`` [m] over the config's sweep, with the exact KSM
+    at every QSM point (one warm-started sweep) as reference."""
+    from core.model.api import ksm_sweep, qsm_sweep
+
+    p = config.mechanisms[mechanism].design.as_vector()
+    grid = qsm_points(config, step)
+    sweep, wall = _model_call(config, mechanism, "qsm-paper", qsm_sweep, p, grid)
+    ref, ref_wall = _model_call(config, mechanism, "ksm-exact reference", ksm_sweep, p, grid,
+                                exact=True)
+    return RunResult("qsm", mechanism, "qsm-paper", step, sweep, wall, ref.grid_only(), ref_wall)
+
+
+def run_sweep(config: StudyConfig, mechanisms=None, model: str = "ksm", steps=None,
+              exact: bool = True, progress: Progress | None = None) -> list[RunResult]:
+    """The config's sweep for each mechanism (all by default).
+
+    ``model`` "ksm" (``exact`` contact events, or the paper's end-of-step
+    switching) or "qsm" at each of ``steps`` [m] (default: the config's
+    ``qsm.steps``). Raises ConfigError / StudyInputError (invalid input) or
+    StudyFailed (numerical failure).
+    """
+    names, steps = _plan_sweep(config, mechanisms, model, steps)
+    runs = []
+    for name in names:
+        warm_up(config.mechanisms[name].design.as_vector())
+        if model == "ksm":
+            runs.append(run_ksm(config, name, exact=exact))
+            _tick(progress, runs[-1].name)
+        else:
+            for step in steps:
+                runs.append(run_qsm(config, name, step))
+                _tick(progress, runs[-1].name)
+    return runs
+
+
+def _plan_sweep(config, mechanisms, model, steps, check_reach=True):
+    """Mechanism names and QSM steps of a sweep, checked (reach only if ``check_reach``)."""
+    if model not in MODELS:
+        raise StudyInputError(f"unknown model {model!r}; choose one of {', '.join(MODELS)}")
+    names = select_mechanisms(config, mechanisms)
+    if check_reach:
+        validate(config, names)
+    steps = list(config.qsm_steps if not steps else steps) if model == "qsm" else []
+    for step in steps:
+        qsm_points(config, step)
+    return names, steps
+
+
+def run_error_study(config: StudyConfig, mechanism: str | None = None, steps=None,
+                    progress: Progress | None = None) -> ErrorStudy:
+    """Fig. 6: for each step [m] (default: the config's), the paper's QSM and the
+    exact KSM at every QSM point, with discrepancies, iterations and wall times."""
+    name, steps = _plan_error_study(config, mechanism, steps)
+    warm = warm_up(config.mechanisms[name].design.as_vector())
+    runs = []
+    for step in steps:
+        runs.append(run_qsm(config, name, step))
+        _tick(progress, runs[-1].name)
+    return ErrorStudy(name, runs, warm)
+
+
+def _plan_error_study(config, mechanism, steps, check_reach=True):
+    """The mechanism name and QSM steps of an error study, checked."""
+    if mechanism is None:
+        mechanism = (DEFAULT_ERROR_MECHANISM if DEFAULT_ERROR_MECHANISM in config.mechanisms
+                     else next(iter(config.mechanisms)))
+    name = select_mechanisms(config, [mechanism])[0]
+    if check_reach:
+        validate(config, [name])
+    steps = list(config.qsm_steps if not steps else steps)
+    for step in steps:
+        qsm_points(config, step)
+    return name, steps
+
+
+def _tick(progress: Progress | None, label: str) -> None:
+    if progress is not None:
+        progress(label)
+
+
+# --- writing -----------------------------------------------------------------
+@dataclass
+class StudyOutput:
+    """What a study wrote: the manifest path and its new entries, and the runs."""
+
+    manifest: Path
+    entries: list[dict]
+    runs: list[RunResult] = field(default_factory=list)
+    error_study: ErrorStudy | None = None
+
+
+def run_files(names) -> list[str]:
+    """The files of runs with these stems: a Parquet table and an MCAP recording each."""
+    return [f"{stem}.{ext}" for stem in names for ext in ("parquet", "mcap")]
+
+
+def planned_sweep_files(config, mechanisms=None, model="ksm", steps=None, exact=True) -> list[str]:
+    """The file names ``sweep_study`` will write (nothing is computed)."""
+    names, steps = _plan_sweep(config, mechanisms, model, steps, check_reach=False)
+    if model == "ksm":
+        stems = [f"ksm_{n}" + ("" if exact else "_paper") for n in names]
+    else:
+        stems = [f"qsm_{n}_{step_label(s)}" for n in names for s in steps]
+    return run_files(stems)
+
+
+def planned_error_files(config, mechanism=None, steps=None) -> list[str]:
+    """The file names ``error_study`` will write (nothing is computed)."""
+    name, steps = _plan_error_study(config, mechanism, steps, check_reach=False)
+    return run_files(f"qsm_{name}_{step_label(s)}" for s in steps) + [f"error_{name}.parquet"]
+
+
+def _now() -> str:
+    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+
+
+def _provenance(config: StudyConfig, study: str, extra: dict) -> dict:
+    return {"tool": "finger", "version": tool_version(), "study": study,
+            "config": {"path": str(config.path), "sha256": config.sha256},
+            "created_utc": _now(), **extra}
+
+
+def _entry(config: StudyConfig, study: str, fmt: str, run: RunResult | None, **extra) -> dict:
+    base = {"format": fmt, "study": study, "config_sha256": config.sha256,
+            "config_path": str(config.path), "tool_version": tool_version()}
+    if run is not None:
+        base.update(kind=run.kind, mechanism=run.mechanism, model=run.model, step=run.step,
+                    step_label=step_label(run.step) if run.step else None, rows=run.rows,
+                    timings=run.timings())
+    return {**base, **extra}
+
+
+def write_run(session, config: StudyConfig, run: RunResult, study: str,
+              machine: dict | None = None) -> None:
+    """Stage the Parquet table and MCAP recording of one run in ``session``."""
+    from core.datasets import write_mcap, write_parquet
+
+    config_yaml = yaml.safe_dump(config.resolved, sort_keys=False)
+    mech = config.mechanisms[run.mechanism]
+    run_info = {"kind": run.kind, "mechanism": run.mechanism, "model": run.model,
+                "step_m": run.step, "rows": run.rows}
+    prov = _provenance(config, study, {"run": run_info, "timings": run.timings(),
+                                       "machine": machine or machine_info()})
+    t0 = time.perf_counter()
+    name = f"{run.name}.parquet"
+    write_parquet(session.stage(name), run.columns, config_yaml=config_yaml, provenance=prov)
+    session.add(name, _entry(config, study, "parquet", run, write_s=time.perf_counter() - t0))
+    t0 = time.perf_counter()
+    name = f"{run.name}.mcap"
+    info = write_mcap(session.stage(name), run.columns, run.sweep.rows, mech.design.as_vector(),
+                      config_yaml=config_yaml, config_text=config.text,
+                      config_name=config.path.name, provenance=prov,
+                      distal_length=mech.drawing.n, tool=f"finger {tool_version()}")
+    session.add(name, _entry(config, study, "mcap", run, frames=info["frames"],
+                             stride=info["stride"], log_period_ns=info["log_period_ns"],
+                             write_s=time.perf_counter() - t0))
+
+
+def sweep_study(config: StudyConfig, out: str | os.PathLike, *, mechanisms=None,
+                model: str = "ksm", steps=None, exact: bool = True, overwrite: bool = False,
+                progress: Progress | None = None) -> StudyOutput:
+    """``run_sweep``, then every run's Parquet + MCAP and the manifest in ``out``.
+
+    Refuses (OutputExistsError) before computing if a file exists and not
+    ``overwrite``; writes nothing if a run fails or is interrupted.
+    ``progress`` is called twice per run: once computed, once written.
+    """
+    from core.output import OutputSession
+
+    files = planned_sweep_files(config, mechanisms, model, steps, exact)
+    t0 = time.perf_counter()
+    machine = machine_info()
+    study = {"study": "sweep", "model": model, "switching": "exact" if exact else "paper",
+             "config_path": str(config.path), "config_sha256": config.sha256,
+             "tool_version": tool_version(), "created_utc": _now(), "machine": machine}
+    with OutputSession(Path(out), overwrite, study) as session:
+        session.claim(files)
+        runs = run_sweep(config, mechanisms, model, steps, exact, progress)
+        for run in runs:
+            write_run(session, config, run, "sweep", machine)
+            _tick(progress, f"wrote {run.name}")
+        study["timings"] = {"total_s": time.perf_counter() - t0}
+        manifest = session.commit()
+        return StudyOutput(manifest, session.entries, runs)
+
+
+def error_study(config: StudyConfig, out: str | os.PathLike, *, mechanism: str | None = None,
+                steps=None, overwrite: bool = False,
+                progress: Progress | None = None) -> StudyOutput:
+    """``run_error_study`` written to ``out``: each step's QSM run (Parquet + MCAP,
+    with the KSM reference and the discrepancies) and ``error_<mechanism>.parquet``
+    (one row per step), with wall times in the manifest and provenance.
+    ``progress`` is called twice per step: once computed, once written."""
+    from core.datasets import write_parquet
+    from core.output import OutputSession
+
+    files = planned_error_files(config, mechanism, steps)
+    t0 = time.perf_counter()
+    machine = machine_info()
+    study = {"study": "error-study", "config_path": str(config.path),
+             "config_sha256": config.sha256, "tool_version": tool_version(),
+             "created_utc": _now(), "machine": machine}
+    with OutputSession(Path(out), overwrite, study) as session:
+        session.claim(files)
+        result = run_error_study(config, mechanism, steps, progress)
+        for run in result.runs:
+            write_run(session, config, run, "error-study", machine)
+            _tick(progress, f"wrote {run.name}")
+        name = f"error_{result.mechanism}.parquet"
+        timings = {"warmup_s": result.warmup_time, "runs": result.timings()}
+        prov = _provenance(config, "error-study", {"mechanism": result.mechanism,
+                                                   "timings": timings, "machine": machine})
+        summary = result.summary_columns()
+        write_parquet(session.stage(name), summary,
+                      config_yaml=yaml.safe_dump(config.resolved, sort_keys=False),
+                      provenance=prov)
+        session.add(name, _entry(config, "error-study", "parquet", None, kind="error",
+                                 mechanism=result.mechanism, step=None,
+                                 steps=result.steps, rows=len(result.runs), timings=timings))
+        study["timings"] = {"warmup_s": result.warmup_time,
+                            "total_s": time.perf_counter() - t0}
+        manifest = session.commit()
+        return StudyOutput(manifest, session.entries, result.runs, result)
+
+
+# --- check -------------------------------------------------------------------
+@dataclass
+class MechanismCheck:
+    """Diagnostics of one mechanism (``finger check``). Angles [rad], lengths [m]."""
+
+    name: str
+    workspace: tuple[float, float]
+    rest_closure: tuple[float, float, float]  # th_2..th_4 closing the four-bar at th_10
+    rest_angles: tuple[float, float, float]  # th_20..th_40 as configured
+    th_pc: float
+    th_qc: float
+    l_p: float
+    l_q: float
+    m: float
+    sweep_th_1: tuple[float, float] | None  # th_1 range visited by the KSM sweep
+    events_rho0: list[float]  # rho0 of each located contact event [m]
+    problems: list[Exception]
+
+    @property
+    def closure_residual(self) -> tuple[float, float, float]:
+        """Configured rest angle minus the closing one [rad] (notes reading 8)."""
+        return tuple(r - c for r, c in zip(self.rest_angles, self.rest_closure))
+
+    @property
+    def ok(self) -> bool:
+        return not self.problems
+
+
+def check_mechanism(config: StudyConfig, name: str) -> MechanismCheck:
+    """Geometry diagnostics and a trial KSM sweep of one mechanism; problems are
+    collected (ConfigError for invalid input, StudyFailed for Newton), not raised."""
+    from core.model.design import I_LP, I_M, I_TH10, I_TH20, I_TH30, I_TH40, I_THPC
+    from core.model.qg2011 import (
+        four_bar, four_bar_workspace, second_contact_angle, second_contact_distance,
+    )
+
+    p = config.mechanisms[name].design.as_vector()
+    lo, hi = four_bar_workspace(p)
+    problems: list[Exception] = list(reach_problems(config, name))
+    th_pc = float(p[I_THPC])
+    visited, events = None, []
+    if not problems:
+        try:
+            run = run_ksm(config, name, exact=True)
+            visited = (float(run.sweep["theta_1"].min()), float(run.sweep["theta_1"].max()))
+            events = [float(r) for r in run.sweep.events[:, 0]]
+        except (ConfigError, StudyFailed) as exc:
+            problems.append(exc)
+    return MechanismCheck(
+        name=name, workspace=(float(lo), float(hi)),
+        rest_closure=tuple(float(v) for v in four_bar(p[I_TH10], p)),
+        rest_angles=(float(p[I_TH20]), float(p[I_TH30]), float(p[I_TH40])),
+        th_pc=th_pc, th_qc=float(second_contact_angle(th_pc, p)), l_p=float(p[I_LP]),
+        l_q=float(second_contact_distance(th_pc, p)), m=float(p[I_M]),
+        sweep_th_1=visited, events_rho0=events, problems=problems)
+
+
+def check_config(config: StudyConfig, mechanisms=None) -> list[MechanismCheck]:
+    """``check_mechanism`` for each mechanism (all by default)."""
+    return [check_mechanism(config, n) for n in select_mechanisms(config, mechanisms)]

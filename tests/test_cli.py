@@ -1,0 +1,241 @@
+"""The ``finger`` command line, run for real (click's CliRunner and a subprocess),
+then the files it wrote reopened and checked against the model."""
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from click.testing import CliRunner
+
+from cli import main as cli_main
+from cli.main import main
+from cli.options import LENGTH, LENGTHS
+from core.config import load_config
+from core.model.api import ksm_sweep
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER = ROOT / "configs" / "paper.yaml"
+
+
+def finger(*args):
+    """Run ``finger ARGS`` in-process; returns click's Result (stdout/stderr separate)."""
+    return CliRunner().invoke(main, [str(a) for a in args], catch_exceptions=False)
+
+
+def manifest(folder: Path) -> dict:
+    return {e["file"]: e for e in json.loads((folder / "manifest.json").read_text())["files"]}
+
+
+# --- the group ---------------------------------------------------------------
+def test_help_lists_commands_without_importing_the_model():
+    code = ("import sys\nfrom cli.main import main\n"
+            "try:\n    main(['--help'])\nexcept SystemExit as e:\n    assert e.code == 0\n"
+            "print(sorted(m for m in ('numba', 'core.model.api', 'pint', 'pyarrow') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
+                         check=True).stdout
+    assert out.strip().endswith("[]")
+    for name in ("sweep", "error-study", "check"):
+        assert f"  {name} " in out
+
+
+@pytest.mark.parametrize("command", ["sweep", "error-study", "check"])
+def test_each_command_help_has_an_example(command):
+    result = finger(command, "--help")
+    assert result.exit_code == 0
+    assert f"finger {command} " in result.stdout or f"finger {command}\n" in result.stdout
+    assert "Example" in result.stdout
+
+
+def test_step_help_states_units():
+    result = finger("sweep", "--help")
+    assert "20um" in result.stdout and "bare number = mm" in result.stdout
+
+
+def test_missing_command_module_is_not_listed(monkeypatch):
+    monkeypatch.setitem(cli_main.COMMANDS, "ghost", ("cli.no_such_module", "never there"))
+    result = finger("--help")
+    assert result.exit_code == 0 and "ghost" not in result.stdout
+    result = CliRunner().invoke(main, ["ghost"])
+    assert result.exit_code == 2 and "No such command" in result.stderr
+
+
+def test_quantity_options_accept_units():
+    assert LENGTH.convert("20um", None, None) == 2e-05
+    assert LENGTH.convert("0.02 mm", None, None) == 2e-05
+    assert LENGTH.convert("0.2", None, None) == pytest.approx(2e-4)  # bare number: mm
+    assert LENGTHS.convert("0.2mm,20um, 2 um", None, None) == pytest.approx([2e-4, 2e-5, 2e-6])
+
+
+def test_console_script_runs():
+    exe = Path(sys.executable).with_name("finger")
+    if not exe.exists():
+        pytest.skip("finger is not installed in this environment")
+    result = subprocess.run([str(exe), "--version"], capture_output=True, text=True)
+    assert result.returncode == 0 and "finger" in result.stdout
+
+
+# --- sweep -------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def swept(tmp_path_factory):
+    out = tmp_path_factory.mktemp("sweep")
+    result = finger("sweep", PAPER, "-m", "a", "-m", "d", "-o", out)
+    assert result.exit_code == 0, result.output
+    return out, result
+
+
+def test_sweep_writes_parquet_mcap_and_manifest(swept):
+    out, result = swept
+    names = {"ksm_a.parquet", "ksm_a.mcap", "ksm_d.parquet", "ksm_d.mcap"}
+    assert {p.name for p in out.iterdir()} == names | {"manifest.json"}
+    files = manifest(out)
+    assert set(files) == names
+    sha = hashlib.sha256(PAPER.read_bytes()).hexdigest()
+    for name, entry in files.items():
+        assert entry["kind"] == "ksm" and entry["config_sha256"] == sha
+        assert entry["mechanism"] == name.split("_")[1].split(".")[0]
+        assert entry["rows"] == 203 and entry["timings"]["wall_s"] > 0
+        assert entry["sha256"] == hashlib.sha256((out / name).read_bytes()).hexdigest()
+    assert "ksm_a.parquet" in result.stdout
+
+
+def test_sweep_values_are_the_models(swept):
+    out, _ = swept
+    cfg = load_config(PAPER)
+    df = pd.read_parquet(out / "ksm_d.parquet")
+    ref = ksm_sweep(cfg.mechanisms["d"].design, cfg.sweep.rho0_grid())
+    np.testing.assert_array_equal(df["theta_q"].to_numpy(), ref["theta_q"])
+    grid = df[~df["is_event"]]["rho0"].to_numpy()
+    np.testing.assert_allclose(grid, np.linspace(0.015, 0.035, 201), rtol=0, atol=1e-15)
+    np.testing.assert_allclose(df["tau_rho"], 1e3 * (df["rho"] - df["rho0"]), rtol=1e-12)
+    assert df["residual_norm"].max() < 1e-10
+    # mechanism (a): before the first contact the actuator follows its command
+    # (Fig. 4: rho = rho0); (d) with its stiff k_p does not
+    a = pd.read_parquet(out / "ksm_a.parquet")
+    free = a[a["contact_state"] == 0]
+    np.testing.assert_allclose(free["rho"], free["rho0"], atol=1e-6)
+    assert (df[df["contact_state"] == 0]["rho"] - df["rho0"]).abs().max() > 1e-5
+
+
+def test_sweep_refuses_to_overwrite_then_overwrites(swept):
+    out, _ = swept
+    before = (out / "ksm_a.parquet").read_bytes()
+    result = finger("sweep", PAPER, "-m", "a", "-o", out)
+    assert result.exit_code == 2
+    assert result.stderr.count("\n") == 1 and "ksm_a.parquet: exists already" in result.stderr
+    assert (out / "ksm_a.parquet").read_bytes() == before
+    result = finger("--overwrite", "-q", "sweep", PAPER, "-m", "a", "-o", out)
+    assert result.exit_code == 0 and result.stdout == ""
+    assert set(manifest(out)) == {"ksm_a.parquet", "ksm_a.mcap", "ksm_d.parquet", "ksm_d.mcap"}
+    pd.testing.assert_frame_equal(pd.read_parquet(out / "ksm_a.parquet"),
+                                  pd.read_parquet(pd.io.common.BytesIO(before)))
+    result = finger("sweep", PAPER, "-m", "d", "-o", out, "--overwrite")  # the command's own flag
+    assert result.exit_code == 0, result.output
+
+
+def test_sweep_paper_switching(tmp_path):
+    result = finger("-o", tmp_path, "sweep", PAPER, "-m", "a", "--switching", "paper")
+    assert result.exit_code == 0, result.output
+    df = pd.read_parquet(tmp_path / "ksm_a_paper.parquet")
+    assert len(df) == 201 and not df["is_event"].any()
+    # end-of-step switching: the rule is tested on the solution of the previous
+    # step, so the contact shows one grid point late, the second after the exact
+    # event at 21.637 mm (grid spacing 0.1 mm)
+    first = df["rho0"][df["contact_state"] >= 1].iloc[0]
+    assert first == pytest.approx(0.0218, abs=1e-12)
+    # meanwhile th_p has passed th_pc with no contact spring: the finger penetrates
+    late = df[(df["contact_state"] == 0) & (df["theta_p"] > math.atan2(20, 15))]
+    assert late["rho0"].tolist() == pytest.approx([0.0217])
+    assert manifest(tmp_path)["ksm_a_paper.parquet"]["model"] == "ksm-paper"
+
+
+def test_sweep_qsm_steps(tmp_path):
+    result = finger("sweep", PAPER, "-m", "b", "--model", "qsm", "--step", "0.2mm,20um",
+                    "-o", tmp_path)
+    assert result.exit_code == 0, result.output
+    coarse = pd.read_parquet(tmp_path / "qsm_b_0.2mm.parquet")
+    fine = pd.read_parquet(tmp_path / "qsm_b_20um.parquet")
+    assert (len(coarse), len(fine)) == (101, 1001)
+    assert fine["err_theta_p"].abs().max() < coarse["err_theta_p"].abs().max() / 3
+    files = manifest(tmp_path)
+    assert files["qsm_b_20um.mcap"]["step"] == 2e-05 and files["qsm_b_20um.mcap"]["kind"] == "qsm"
+    assert files["qsm_b_20um.parquet"]["timings"]["iterations"] == 1000
+
+
+def test_step_without_qsm_is_a_usage_error(tmp_path):
+    result = finger("sweep", PAPER, "--step", "20um", "-o", tmp_path)
+    assert result.exit_code == 2
+    assert result.stderr.strip().startswith("error: --step applies to --model qsm only")
+    assert result.stderr.count("\n") == 1
+    result = finger("sweep", PAPER, "--model", "qsm", "--switching", "paper", "-o", tmp_path)
+    assert result.exit_code == 2 and "--switching applies to --model ksm only" in result.stderr
+    assert not any(tmp_path.iterdir())
+
+
+# --- error-study -------------------------------------------------------------
+def test_error_study_defaults_to_the_paper_and_mechanism_a(tmp_path):
+    result = finger("error-study", "--steps", "0.2mm,20um", "-o", tmp_path)
+    assert result.exit_code == 0, result.output
+    files = manifest(tmp_path)
+    assert set(files) == {"qsm_a_0.2mm.parquet", "qsm_a_0.2mm.mcap", "qsm_a_20um.parquet",
+                          "qsm_a_20um.mcap", "error_a.parquet"}
+    summary = files["error_a.parquet"]
+    assert summary["kind"] == "error" and summary["steps"] == [2e-4, 2e-5]
+    runs = summary["timings"]["runs"]
+    assert [r["iterations"] for r in runs] == [100, 1000]
+    assert all(r["wall_s"] > 0 and r["reference_wall_s"] > 0 for r in runs)
+    assert all(r["reference_iterations"] > 0 for r in runs)
+    table = pd.read_parquet(tmp_path / "error_a.parquet")
+    # Fig. 6, 0.2 mm: a few mrad at most; the first-order QSM gains with smaller steps
+    assert 1e-3 < table["max_abs_err_theta_p"][0] < 1e-2
+    assert table["max_abs_err_theta_p"][1] < table["max_abs_err_theta_p"][0] / 3
+    assert "max |th_p(QSM) - th_p(KSM)|" in result.stdout
+
+
+def test_error_study_other_mechanism(tmp_path):
+    result = finger("error-study", PAPER, "-m", "c", "--steps", "0.2mm", "-o", tmp_path)
+    assert result.exit_code == 0, result.output
+    df = pd.read_parquet(tmp_path / "qsm_c_0.2mm.parquet")
+    cfg = load_config(PAPER)
+    ref = ksm_sweep(cfg.mechanisms["c"].design, df["rho0"].to_numpy()).grid_only()
+    np.testing.assert_array_equal(df["ksm_theta_p"].to_numpy(), ref["theta_p"])
+
+
+# --- check -------------------------------------------------------------------
+def test_check_prints_the_diagnostics():
+    result = finger("check", PAPER, "-m", "a")
+    assert result.exit_code == 0, result.output
+    # workspace of Eq. (12) from the stated lengths (notes reading 7), computed here
+    a, b, c, d = math.hypot(54, 10), 8.0, 54.0, 19.0
+    lo = math.acos((a * a + d * d - (c - b) ** 2) / (2 * a * d))
+    hi = math.acos((a * a + d * d - (b + c) ** 2) / (2 * a * d))
+    assert f"[{lo:.4f}, {hi:.4f}] rad" in result.stdout
+    assert "[0.9818, 1.8177]" in result.stdout  # the paper's printed range beside it
+    assert f"th_pc = {math.atan2(20, 15):.4f} rad" in result.stdout
+    assert "l_p = 25.000 mm" in result.stdout
+    assert "rho0 = 21.637, 25.663 mm" in result.stdout
+    assert result.stdout.rstrip().endswith("ok: all 1 mechanism(s) can run")
+
+
+def test_check_quiet_prints_nothing():
+    result = finger("-q", "check", PAPER)
+    assert result.exit_code == 0 and result.stdout == ""
+
+
+def test_command_choices_match_the_library_registries():
+    from cli import sweep
+    from core import studies
+    assert sweep.MODEL_CHOICES == tuple(studies.MODELS)
+    assert sweep.SWITCHING_CHOICES == tuple(studies.SWITCHING)
+
+
+def test_bare_finger_shows_the_help():
+    result = CliRunner().invoke(main, [])
+    assert result.output.startswith("Usage: ") and "Commands:" in result.output
+    assert not result.output.startswith("error:")

@@ -1,0 +1,283 @@
+"""core.datasets / core.output / core.studies: what is written is what was computed.
+
+Files are reopened with pyarrow, pandas and the mcap reader; every MCAP
+message is validated against its channel's JSON schema; values are compared
+with the in-memory runs and with invariants (K_M = sum of its terms, constant
+link lengths in the drawing, log time = step index x period).
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from pathlib import Path
+
+import jsonschema
+import numpy as np
+import pandas as pd
+import pyarrow.parquet as pq
+import pytest
+import yaml
+
+from core import datasets, studies
+from core.config import load_config
+from core.model.api import ksm_sweep
+from core.model.layout import LINKS, design_lengths
+from core.output import OutputError, OutputExistsError, OutputSession, read_manifest
+
+PAPER = Path(__file__).resolve().parents[1] / "configs" / "paper.yaml"
+
+
+@pytest.fixture(scope="module")
+def paper():
+    return load_config(PAPER)
+
+
+@pytest.fixture(scope="module")
+def written(paper, tmp_path_factory):
+    """KSM of mechanism (a) and its QSM at 0.2 mm, written by sweep_study."""
+    out = tmp_path_factory.mktemp("datasets")
+    ksm = studies.sweep_study(paper, out, mechanisms=["a"])
+    qsm = studies.sweep_study(paper, out, mechanisms=["a"], model="qsm", steps=[2e-4])
+    return out, ksm.runs[0], qsm.runs[0]
+
+
+# --- Parquet -----------------------------------------------------------------
+def test_parquet_has_every_documented_column_with_its_unit(written):
+    out, ksm, qsm = written
+    units = datasets.parquet_units(out / "ksm_a.parquet")
+    assert list(units) == list(datasets.COLUMNS)
+    assert units["rho0"] == "m" and units["theta_p"] == "rad" and units["f_np"] == "N"
+    assert units["K_M_pp"] == "N*m/rad" and units["T_p"] == "rad/m"
+    qsm_units = datasets.parquet_units(out / "qsm_a_0.2mm.parquet")
+    assert list(qsm_units) == [*datasets.COLUMNS, *datasets.REFERENCE_COLUMNS]
+    assert qsm_units["err_theta_p"] == "rad" and qsm_units["err_rho"] == "m"
+    # every unit is a unit pint reads
+    from core.config import ureg
+    for unit in qsm_units.values():
+        ureg.Unit(unit)
+
+
+def test_parquet_values_equal_the_run_in_memory(written, paper):
+    out, ksm, _ = written
+    df = pd.read_parquet(out / "ksm_a.parquet")
+    assert len(df) == ksm.rows == 201 + 2  # grid + the two located contact events
+    for name in ("rho0", "theta_p", "theta_1", "rho", "theta_q", "f_np", "margin_p", "tau_rho"):
+        np.testing.assert_array_equal(df[name].to_numpy(), ksm.sweep[name])
+    # an independent KSM sweep gives the same numbers (deterministic model)
+    again = ksm_sweep(paper.mechanisms["a"].design, paper.sweep.rho0_grid())
+    np.testing.assert_array_equal(df["theta_p"].to_numpy(), again["theta_p"])
+    assert df["step_index"].tolist() == list(range(len(df)))
+    assert (df["contact_p"] == (df["contact_state"] >= 1)).all()
+    assert (df["contact_q"] == (df["contact_state"] == 2)).all()
+    events = df[df["is_event"]]
+    assert events["rho0"].to_numpy() * 1e3 == pytest.approx([21.637, 25.663], abs=1e-3)
+    assert events["contact_state"].tolist() == [1, 2]
+
+
+def test_parquet_qsm_discrepancy_is_qsm_minus_ksm(written, paper):
+    out, _, qsm = written
+    table = pq.read_table(out / "qsm_a_0.2mm.parquet").to_pandas()
+    assert len(table) == 101  # (35 - 15) mm / 0.2 mm + 1
+    np.testing.assert_allclose(np.diff(table["rho0"]), 2e-4, rtol=1e-9)
+    np.testing.assert_array_equal(table["err_theta_p"], table["theta_p"] - table["ksm_theta_p"])
+    np.testing.assert_array_equal(table["err_rho"], table["rho"] - table["ksm_rho"])
+    assert table["err_theta_p"].iloc[0] == 0.0  # the QSM starts from the KSM solution
+    ref = ksm_sweep(paper.mechanisms["a"].design, table["rho0"].to_numpy()).grid_only()
+    np.testing.assert_array_equal(table["ksm_theta_q"], ref["theta_q"])
+    # the explicit steps drift from the equilibrium (Fig. 6: a few mrad at 0.2 mm)
+    assert 1e-3 < table["err_theta_p"].abs().max() < 1e-2
+
+
+def test_parquet_metadata_holds_the_resolved_config_and_provenance(written, paper, tmp_path):
+    out, ksm, _ = written
+    config_yaml, prov = datasets.parquet_metadata(out / "ksm_a.parquet")
+    assert yaml.safe_load(config_yaml) == paper.resolved
+    assert prov["config"]["sha256"] == hashlib.sha256(PAPER.read_bytes()).hexdigest()
+    assert prov["run"] == {"kind": "ksm", "mechanism": "a", "model": "ksm-exact",
+                           "step_m": None, "rows": 203}
+    assert prov["timings"]["wall_s"] > 0
+    assert prov["timings"]["iterations"] == int(ksm.sweep["newton_iterations"].sum())
+    # the stored config is itself a valid config giving the same designs
+    (tmp_path / "resolved.yaml").write_text(config_yaml)
+    again = load_config(tmp_path / "resolved.yaml")
+    assert again.mechanisms["d"].design == paper.mechanisms["d"].design
+
+
+def test_error_summary_table(paper, tmp_path):
+    result = studies.error_study(paper, tmp_path, steps=[2e-4, 2e-5])
+    table = pd.read_parquet(tmp_path / "error_a.parquet")
+    assert table["step"].tolist() == [2e-4, 2e-5]
+    assert table["qsm_iterations"].tolist() == [100, 1000]
+    for i, step in enumerate(("0.2mm", "20um")):
+        run = pd.read_parquet(tmp_path / f"qsm_a_{step}.parquet")
+        assert table["max_abs_err_theta_p"][i] == run["err_theta_p"].abs().max()
+        assert table["final_abs_err_theta_q"][i] == abs(run["err_theta_q"].iloc[-1])
+        assert table["ksm_newton_iterations"][i] == result.runs[i].reference_iterations
+    # first order: ten times smaller steps, several times smaller error
+    assert table["max_abs_err_theta_p"][1] < table["max_abs_err_theta_p"][0] / 3
+    assert datasets.parquet_units(tmp_path / "error_a.parquet")["max_abs_err_rho"] == "m"
+    _, prov = datasets.parquet_metadata(tmp_path / "error_a.parquet")
+    assert [r["iterations"] for r in prov["timings"]["runs"]] == [100, 1000]
+    assert all(r["wall_s"] > 0 and r["reference_wall_s"] > 0 for r in prov["timings"]["runs"])
+
+
+# --- MCAP --------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def recording(written):
+    out, ksm, _ = written
+    return datasets.read_mcap(out / "ksm_a.mcap"), ksm
+
+
+def test_every_mcap_message_decodes_against_its_schema(recording):
+    rec, ksm = recording
+    assert set(rec["messages"]) == {"/finger/state", "/finger/stiffness", "/finger/scene"}
+    for topic, messages in rec["messages"].items():
+        validator = jsonschema.Draft202012Validator(rec["schemas"][topic])
+        assert len(messages) == ksm.rows  # not decimated below MAX_FRAMES
+        for _, message in messages:
+            validator.validate(message)
+    assert rec["schemas"]["/finger/scene"]["title"] == "foxglove.SceneUpdate"
+
+
+def test_mcap_log_time_is_step_index_times_period(recording):
+    rec, ksm = recording
+    period = datasets.log_period_ns(ksm.rows)
+    times = [t for t, _ in rec["messages"]["/finger/state"]]
+    assert times == [i * period for i in range(ksm.rows)]
+    assert times[-1] == pytest.approx(datasets.REPLAY_SECONDS * 1e9, rel=1e-6)
+    assert [m["step_index"] for _, m in rec["messages"]["/finger/state"]] == list(range(ksm.rows))
+
+
+def test_mcap_state_equals_parquet_rows(recording, written):
+    rec, _ = recording
+    df = pd.read_parquet(written[0] / "ksm_a.parquet")
+    state = pd.DataFrame([m for _, m in rec["messages"]["/finger/state"]])
+    assert list(state.columns) == list(df.columns)
+    for name in df.columns:
+        want = df[name].to_numpy()
+        got = state[name].to_numpy(dtype=want.dtype if want.dtype.kind != "f" else float)
+        np.testing.assert_array_equal(got, want, err_msg=name)  # NaN (null) included
+
+
+def test_mcap_stiffness_terms_sum_to_K_M(recording):
+    rec, ksm = recording
+    for _, m in rec["messages"]["/finger/stiffness"]:
+        i = m["step_index"]
+        total = sum(np.array(m[k], dtype=float) for k in datasets.STIFFNESS_TERMS)
+        np.testing.assert_allclose(np.array(m["K_M"]), total, rtol=1e-12, atol=0)
+        c = ksm.sweep.columns
+        np.testing.assert_allclose(total, [[c["K_M_pp"][i], c["K_M_p1"][i]],
+                                           [c["K_M_p1"][i], c["K_M_11"][i]]], rtol=1e-9, atol=1e-15)
+        assert m["T"] == [c["T_p"][i], c["T_1"][i]]
+
+
+def test_mcap_scene_draws_rigid_links_and_the_contact_points(recording, paper):
+    rec, ksm = recording
+    p = paper.mechanisms["a"].design.as_vector()
+    want = design_lengths(p)
+    bars = [name for name, _, _ in LINKS if name != "rho"]
+    for _, update in rec["messages"]["/finger/scene"][::10]:
+        (entity,) = update["entities"]
+        pts = entity["lines"][0]["points"]
+        assert len(pts) == 2 * len(bars)
+        for k, name in enumerate(bars):
+            a, b = pts[2 * k], pts[2 * k + 1]
+            length = math.hypot(b["x"] - a["x"], b["y"] - a["y"])
+            if name in want:
+                assert length == pytest.approx(want[name], rel=1e-9), name
+    # contact point x_p of the drawing = Eq. (16) in the table; green once in contact
+    for i in (0, 100, ksm.rows - 1):
+        (entity,) = rec["messages"]["/finger/scene"][i][1]["entities"]
+        x_p = entity["spheres"][7]["pose"]["position"]
+        assert (x_p["x"], x_p["y"]) == pytest.approx((ksm.sweep["x_p"][i], ksm.sweep["y_p"][i]))
+        green = entity["spheres"][7]["color"]["g"] == 0.7
+        assert green == bool(ksm.sweep["contact_state"][i] >= 1)
+    # the actuator line has length rho (Eq. 14)
+    (entity,) = rec["messages"]["/finger/scene"][150][1]["entities"]
+    a, b = entity["lines"][1]["points"]
+    assert math.hypot(b["x"] - a["x"], b["y"] - a["y"]) == pytest.approx(ksm.sweep["rho"][150])
+
+
+def test_mcap_metadata_and_config_attachment(recording, paper):
+    rec, _ = recording
+    meta = rec["metadata"]["finger"]
+    assert yaml.safe_load(meta["config"]) == paper.resolved
+    assert json.loads(meta["provenance"])["config"]["sha256"] == paper.sha256
+    assert json.loads(meta["recording"])["stride"] == 1
+    assert rec["attachments"]["paper.yaml"].decode() == PAPER.read_text()
+
+
+def test_decimation_keeps_events_and_last_row():
+    is_event = np.zeros(100_001, dtype=bool)
+    is_event[[12_345, 54_321]] = True
+    rows, stride = datasets.frame_rows(is_event)
+    assert stride == 10
+    assert rows.size == 10_001 + 2
+    assert {0, 12_345, 54_321, 100_000} <= set(rows.tolist())
+    small, stride = datasets.frame_rows(np.zeros(10_001, dtype=bool))
+    assert stride == 1 and small.size == 10_001
+
+
+def test_same_config_same_bytes_apart_from_provenance(paper, tmp_path):
+    run = studies.run_ksm(paper, "b")
+    p = paper.mechanisms["b"].design.as_vector()
+    for name in ("one", "two"):
+        kwargs = dict(config_yaml="x: 1\n", provenance={"fixed": True})
+        datasets.write_parquet(tmp_path / f"{name}.parquet", run.columns, **kwargs)
+        datasets.write_mcap(tmp_path / f"{name}.mcap", run.columns, run.sweep.rows, p,
+                            config_text="y: 2\n", config_name="c.yaml", distal_length=0.03,
+                            tool="finger test", **kwargs)
+    for ext in ("parquet", "mcap"):
+        assert (tmp_path / f"one.{ext}").read_bytes() == (tmp_path / f"two.{ext}").read_bytes()
+
+
+def test_step_labels():
+    assert [studies.step_label(s) for s in (2e-4, 2e-5, 2e-6, 2e-7, 1e-3, 5e-9)] == \
+        ["0.2mm", "20um", "2um", "0.2um", "1mm", "5nm"]
+
+
+# --- output sessions ---------------------------------------------------------
+def test_session_discards_everything_on_failure(tmp_path):
+    (tmp_path / "old.txt").write_text("earlier run")
+    with pytest.raises(RuntimeError):
+        with OutputSession(tmp_path, overwrite=True) as session:
+            session.claim(["old.txt", "new.txt"])
+            session.stage("old.txt").write_text("half")
+            session.stage("new.txt").write_text("half")
+            raise RuntimeError("model failed")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["old.txt"]
+    assert (tmp_path / "old.txt").read_text() == "earlier run"
+
+
+def test_session_refuses_to_overwrite_and_merges_manifests(tmp_path):
+    with OutputSession(tmp_path) as session:
+        session.claim(["a.bin"])
+        session.stage("a.bin").write_bytes(b"a")
+        session.add("a.bin", {"kind": "ksm"})
+        session.commit()
+    with pytest.raises(OutputExistsError, match="a.bin: exists already"):
+        OutputSession(tmp_path).claim(["a.bin"])
+    with OutputSession(tmp_path) as session:
+        session.claim(["b.bin"])
+        session.stage("b.bin").write_bytes(b"bb")
+        session.add("b.bin", {"kind": "qsm"})
+        session.commit()
+    files = {e["file"]: e for e in read_manifest(tmp_path)["files"]}
+    assert set(files) == {"a.bin", "b.bin"}
+    assert files["b.bin"]["bytes"] == 2
+    assert files["a.bin"]["sha256"] == hashlib.sha256(b"a").hexdigest()
+    assert not [p for p in tmp_path.iterdir() if ".tmp-" in p.name]
+
+
+def test_broken_manifest_is_reported(tmp_path):
+    (tmp_path / "manifest.json").write_text("{not json")
+    with pytest.raises(OutputError, match="manifest.json: not a readable manifest"):
+        OutputSession(tmp_path).claim(["x"])
+
+
+def test_docs_list_every_column_with_its_unit():
+    text = (Path(__file__).resolve().parents[1] / "docs" / "datasets.md").read_text()
+    for table in (datasets.COLUMNS, datasets.REFERENCE_COLUMNS, datasets.ERROR_COLUMNS):
+        for name, (dtype, unit, _) in table.items():
+            assert f"| `{name}` | {dtype} | {unit} |" in text, name
