@@ -1,0 +1,41 @@
+"""``finger report``: the paper's figures and tables as one offline HTML page."""
+from __future__ import annotations
+
+import click
+
+from cli.options import config_argument, output_options, progress_bar, resolve_output, say
+
+
+@click.command("report")
+@config_argument(required=False)
+@output_options
+def command(config, out, overwrite):
+    """Reproduce the paper: Figs. 4, 5 and 6, the finger drawn, and the tables
+    (contact events, ejection margins, timings, paper vs tool) in
+    DIR/report/index.html, with every figure beside it as PNG and SVG, all of
+    them in figures.pdf, an animated GIF of the grasp and facts.json (every
+    number the page quotes).
+
+    With no CONFIG, the paper's (configs/paper.yaml). The studies it needs (the
+    exact KSM sweep of every mechanism, the error study of Fig. 6) are reused
+    from DIR when its manifest.json lists them with the same config SHA-256 and
+    intact files; the missing ones are run and written to DIR first, as
+    `finger sweep` and `finger error-study` would. Files of an earlier run made
+    from another config are not replaced unless --overwrite. DIR/report is
+    replaced once the new report is complete.
+
+    \b
+    Examples:
+      finger report
+      finger report configs/paper.yaml -o outputs/paper
+    """
+    from core.config import load_config
+    from core.report.build import build_report, planned_steps
+    from core.studies import default_config_path
+
+    folder, overwrite = resolve_output(out, overwrite)
+    path = config if config is not None else default_config_path()
+    total = planned_steps(load_config(path), folder)
+    with progress_bar(total, "report") as tick:
+        page = build_report(path, folder, progress=tick, overwrite=overwrite)
+    say(f"wrote {page} (figures, figures.pdf, grasp.gif and facts.json beside it)")

@@ -1,0 +1,264 @@
+"""``finger report``: it builds from a clean folder, every file it names exists, and
+every number it quotes equals what the datasets hold (recomputed here from the
+Parquet files, independently of core.report)."""
+from __future__ import annotations
+
+import json
+import re
+from html.parser import HTMLParser
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import yaml
+from click.testing import CliRunner
+
+from core.config import load_config
+from core.model import qg2011
+from core.model.design import I_THPC
+from core.output import read_manifest
+from core.report import build, figures, tables
+
+PAPER = Path(__file__).resolve().parents[1] / "configs" / "paper.yaml"
+#: The fast suite's study: the paper's config with its two largest QSM steps only.
+FAST_STEPS = ["0.2 mm", "20 um"]
+
+
+def small_config(folder: Path, **changes) -> Path:
+    """The paper's config with fewer QSM steps (and ``changes`` to stiffness of mechanism a)."""
+    data = yaml.safe_load(PAPER.read_text(encoding="utf-8"))
+    data["qsm"]["steps"] = FAST_STEPS
+    for key, value in changes.items():
+        data["mechanisms"]["a"]["stiffness"][key] = value
+    path = folder / "study.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
+    return path
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    """One report built from a clean output folder; the progress labels it reported."""
+    root = tmp_path_factory.mktemp("report")
+    config = small_config(root)
+    out = root / "out"
+    labels = []
+    page = build.build_report(config, out, progress=labels.append)
+    return {"config": config, "out": out, "page": page, "labels": labels,
+            "html": page.read_text(encoding="utf-8"),
+            "facts": json.loads((page.parent / "facts.json").read_text(encoding="utf-8"))}
+
+
+class _Refs(HTMLParser):
+    def __init__(self):
+        super().__init__()
+        self.refs = []
+
+    def handle_starttag(self, tag, attrs):
+        self.refs += [v for k, v in attrs if k in ("src", "href") and v]
+
+
+def test_report_files_exist_and_are_not_empty(built):
+    folder = built["page"].parent
+    assert built["page"] == built["out"] / "report" / "index.html"
+    for stem in build.FIGURES:
+        for ext, magic in (("png", b"\x89PNG"), ("svg", b"<?xml")):
+            data = (folder / f"{stem}.{ext}").read_bytes()
+            assert data.startswith(magic) and len(data) > 5000, (stem, ext)
+    pdf = (folder / "figures.pdf").read_bytes()
+    assert pdf.startswith(b"%PDF") and len(re.findall(rb"/Type\s*/Page\b", pdf)) == len(build.FIGURES)
+    from PIL import Image
+    with Image.open(folder / "grasp.gif") as gif:
+        assert gif.n_frames >= 30
+    assert not [p for p in built["out"].iterdir() if ".tmp-" in p.name or ".old-" in p.name]
+
+
+def test_html_references_only_files_that_exist(built):
+    parser = _Refs()
+    parser.feed(built["html"])
+    assert len(parser.refs) >= 2 * len(build.FIGURES) + 3
+    for ref in parser.refs:
+        assert "://" not in ref and not ref.startswith("/"), ref  # offline, relative
+        assert (built["page"].parent / ref).is_file(), ref
+
+
+def test_studies_ran_and_are_listed_in_the_manifest(built):
+    cfg = load_config(built["config"])
+    files = {e["file"]: e for e in read_manifest(built["out"])["files"]}
+    for name in cfg.mechanisms:
+        assert files[f"ksm_{name}.parquet"]["config_sha256"] == cfg.sha256
+    for label in ("0.2mm", "20um"):
+        assert files[f"qsm_a_{label}.parquet"]["kind"] == "qsm"
+    assert {"ksm_a", "qsm_a_0.2mm", "read datasets", "fig4", "index.html"} <= set(built["labels"])
+    assert len(built["labels"]) == build.planned_steps(cfg, built["out"].parent / "nowhere")
+
+
+def read(built, name):
+    return pd.read_parquet(built["out"] / name)
+
+
+def test_every_fact_is_quoted_and_fig4_facts_equal_the_dataset(built):
+    html = built["html"]
+    facts = built["facts"]
+    for name, fact in facts.items():
+        assert fact["text"] in html, name
+    df = read(built, "ksm_a.parquet")
+    state = df["contact_state"].to_numpy()
+    free = state == 0
+    first = int(np.flatnonzero(state == 1)[0])
+    second = int(np.flatnonzero(state == 2)[0])
+    want = {
+        "fig4.first_contact_rho0": (df["rho0"][first] * 1e3, ".3f"),
+        "fig4.second_contact_rho0": (df["rho0"][second] * 1e3, ".3f"),
+        "fig4.free_max_rho_gap": (np.abs(df["rho"] - df["rho0"])[free].max() * 1e3, ".1e"),
+        "fig4.end_rho_gap": ((df["rho0"].iloc[-1] - df["rho"].iloc[-1]) * 1e3, ".3f"),
+        "fig4.end_actuator_force": (-df["tau_rho"].iloc[-1], ".3f"),
+    }
+    for name, (value, spec) in want.items():
+        assert facts[name]["text"].split()[0] == format(value, spec), name
+    # th_p at the first contact is th_pc (the event is located on th_p = th_pc)
+    p = load_config(built["config"]).mechanisms["a"].design.as_vector()
+    assert abs(df["theta_p"][first] - p[I_THPC]) < 1e-9
+    assert facts["fig4.first_theta_p_dev"]["value"] == pytest.approx(
+        np.abs(df["theta_p"][state == 1] - p[I_THPC]).max(), rel=1e-12)
+    # the paper's description: rho = rho0 before the first contact, to far better than a micrometre
+    assert facts["fig4.free_max_rho_gap"]["value"] < 1e-9
+
+
+def test_fig6_facts_equal_the_qsm_datasets(built):
+    facts = built["facts"]
+    for label in ("0.2mm", "20um"):
+        q = read(built, f"qsm_a_{label}.parquet")
+        err = np.abs(q["theta_p"] - q["ksm_theta_p"]).to_numpy()
+        assert facts[f"fig6.{label}.final"]["text"] == f"{err[-1]:.2e} rad"
+        assert facts[f"fig6.{label}.max"]["text"] == f"{err.max():.2e} rad"
+        assert facts[f"fig6.{label}.steps"]["text"] == str(len(q) - 1)
+    summary = read(built, "error_a.parquet")
+    big = summary.loc[summary["step"] == summary["step"].max()]
+    assert facts["fig6.0.2mm.final"]["value"] == pytest.approx(float(big["final_abs_err_theta_p"].iloc[0]), rel=1e-12)
+    assert facts["fig6.ratio_min"]["value"] > 3  # the QSM error shrinks with the step
+
+
+def test_event_and_timing_tables_equal_the_datasets(built):
+    html = built["html"]
+    cells = set(re.findall(r"<td>([^<]*)</td>", html))
+    for name in "abcd":
+        df = read(built, f"ksm_{name}.parquet")
+        for i in list(np.flatnonzero(df["is_event"].to_numpy())) + [len(df) - 1]:
+            for value, spec in ((df["rho0"][i] * 1e3, ".3f"), (df["theta_p"][i], ".4f"),
+                                (df["theta_q"][i], ".4f"), (df["rho"][i] * 1e3, ".3f"),
+                                (df["f_nq"][i], ".4f"), (df["tau_rho"][i], ".4f")):
+                assert tables.fmt(value, spec) in cells, (name, i, value)
+    for e in read_manifest(built["out"])["files"]:
+        if e["file"].endswith(".parquet") and e.get("kind") in ("ksm", "qsm"):
+            assert f"{e['timings']['wall_s'] * 1e3:.2f} ms" in cells, e["file"]
+
+
+def test_margins_table_flags_only_negative_margins(built):
+    html = built["html"]
+    flagged = len(re.findall(r'<tr class="flag">', html))
+    negative = 0
+    for name in "abcd":
+        df = read(built, f"ksm_{name}.parquet")
+        for c in ("margin_p", "margin_q"):
+            m = df[c].to_numpy()
+            negative += bool(np.any(m[np.isfinite(m)] < -tables.EJECTION_TOL_N))
+    assert flagged == negative
+
+
+def test_paper_vs_tool_lists_every_erratum_and_computed_values(built):
+    html = built["html"]
+    errata = tables.read_errata(Path(__file__).resolve().parents[1] / "docs" / "errata.md")
+    for e in errata:
+        assert f"<td>{e['id']}</td>" in html
+    p = load_config(built["config"]).mechanisms["a"].design.as_vector()
+    lo, hi = qg2011.four_bar_workspace(p)
+    assert f"{lo:.4f} ≤ θ1 ≤ {hi:.4f} rad" in html and "0.9818 ≤ θ1 ≤ 1.8177 rad" in html
+    closure = qg2011.four_bar(np.pi / 2, p)
+    assert f"{1.437 - closure[0]:+.4f}" in html
+    assert built["facts"]["paper.layout_rho_dev"]["value"] < 1e-15
+
+
+def test_cli_report_reuses_the_studies(built):
+    """`finger report CONFIG -o DIR` a second time: the studies are read back, not rerun."""
+    from cli.main import main
+
+    before = {e["file"]: e["sha256"] for e in read_manifest(built["out"])["files"]}
+    result = CliRunner().invoke(main, ["report", str(built["config"]), "-o", str(built["out"])])
+    assert result.exit_code == 0, result.output
+    assert str(built["out"] / "report" / "index.html") in result.output
+    after = {e["file"]: e["sha256"] for e in read_manifest(built["out"])["files"]}
+    assert after == before
+    assert built["html"].count("<td>reused</td>") == 0  # the first build computed everything
+    page = (built["out"] / "report" / "index.html").read_text(encoding="utf-8")
+    assert page.count("<td>reused</td>") == len([f for f in before if f.endswith(".parquet")])
+    assert build.planned_steps(load_config(built["config"]), built["out"]) == len(build.REPORT_STAGES)
+
+
+def test_another_config_does_not_overwrite_without_permission(built, tmp_path):
+    from core.output import OutputExistsError
+
+    other = small_config(tmp_path, k_1="2 N*mm/rad")
+    with pytest.raises(OutputExistsError):
+        build.build_report(other, built["out"])
+    assert (built["out"] / "report" / "index.html").is_file()  # the earlier report is intact
+
+
+def test_cli_report_bad_config_is_one_line_exit_2(tmp_path):
+    from cli.main import main
+
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("finger: [1, 2\n", encoding="utf-8")
+    result = CliRunner().invoke(main, ["report", str(bad), "-o", str(tmp_path / "out")])
+    assert result.exit_code == 2
+    assert "bad.yaml" in result.output and "Traceback" not in result.output
+    assert not (tmp_path / "out" / "report").exists()
+
+
+# --- figures -------------------------------------------------------------------
+def test_fig5_areas_follow_the_models_contact_rule():
+    """The shading of Fig. 5 equals the model's contact rule at configurations of the finger."""
+    from core.model.design import paper_design
+
+    p = paper_design("a").as_vector()
+    lo, hi = qg2011.four_bar_workspace(p)
+    th_p, th_1 = np.meshgrid(np.linspace(0.6, 1.2, 40), np.linspace(lo + 1e-3, hi - 1e-3, 40))
+    th_q = np.vectorize(lambda t: qg2011.distal_angle(qg2011.four_bar(t, p)[0], p))(th_1)
+    got = figures.contact_state_map(th_p, th_q, p)
+    want = np.vectorize(lambda a, b: qg2011.contact_rule(a, b, p))(th_p, th_1)
+    assert np.array_equal(got, want)
+    assert set(np.unique(got)) == {0, 1, 2}
+
+
+def test_figure_axes_state_units(built):
+    from core.model.design import paper_design
+    from core.model import api
+
+    s = api.ksm_sweep(paper_design("a"), np.linspace(0.015, 0.035, 41))
+    fig = figures.plot_fig4(s)
+    labels = [a.get_xlabel() + a.get_ylabel() for a in fig.axes]
+    assert "[mm]" in labels[0] and "[rad]" in labels[0] and "[mm]" in labels[1]
+    figures.close(fig)
+    fig = figures.plot_finger(s["theta_p"][0], s["theta_1"][0], s.design)
+    assert "[mm]" in fig.axes[0].get_xlabel()
+    figures.close(fig)
+
+
+def test_envelope_keeps_extremes():
+    x = np.linspace(0, 1, 100_001)
+    y = np.abs(np.sin(40 * x)) + (x == x[54321]) * 5.0
+    xs, ys = figures.envelope(x, y, 1000)
+    assert xs.size <= 1000 and ys.max() == y.max() and ys.min() == y.min()
+
+
+@pytest.mark.slow
+def test_cli_report_on_the_papers_config(tmp_path):
+    """The paper's config (QSM down to 0.2 um, 10^5 steps) through the real CLI."""
+    from cli.main import main
+
+    result = CliRunner().invoke(main, ["report", "-o", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    facts = json.loads((tmp_path / "report" / "facts.json").read_text(encoding="utf-8"))
+    assert facts["fig6.0.2um.steps"]["text"] == "100000"
+    assert facts["fig4.first_contact_rho0"]["text"] == "21.637 mm"
+    assert facts["fig4.second_contact_rho0"]["text"] == "25.663 mm"
