@@ -234,24 +234,22 @@ def _second_phalanx(sweep: Sweep, p: np.ndarray, first: int | None) -> dict:
     no-contact path) are checked; a crossing between two rows is located on
     the no-contact equilibrium path.
     """
-    none = dict(second_phalanx_first=False, second_phalanx_first_rho0_m=None,
-                second_contact_clearance_rad=None)
+    out = dict(second_phalanx_first=False, second_phalanx_first_rho0_m=None,
+               second_contact_clearance_rad=None)
     if len(sweep) == 0:
-        return none
+        return out
     end = len(sweep) if first is None else first + 1
     e_q = sweep["event_q"][:end]
-    none["second_contact_clearance_rad"] = float(np.min(-e_q))
+    out["second_contact_clearance_rad"] = float(np.min(-e_q))
     # event_q is wrapped into (-pi, pi]: a jump across +-pi is not a crossing.
-    hits = [i for i in range(end) if e_q[i] >= 0.0 and (i == 0 or (e_q[i - 1] < 0.0 and e_q[i] - e_q[i - 1] < math.pi))]
-    if not hits:
-        return none
-    i = hits[0]
-    if i == 0:
-        rho0 = float(sweep["rho0"][0])
-    else:
+    crossed = (e_q[1:] >= 0.0) & (e_q[:-1] < 0.0) & (e_q[1:] - e_q[:-1] < math.pi)
+    if e_q[0] >= 0.0:
+        out.update(second_phalanx_first=True, second_phalanx_first_rho0_m=float(sweep["rho0"][0]))
+    elif crossed.any():
+        i = int(np.flatnonzero(crossed)[0]) + 1
         rho0 = _locate_on_path(p, sweep.rows[i - 1], sweep.rows[i], lambda psi: event_values(psi[0], psi[1], p)[1])
-    return dict(second_phalanx_first=True, second_phalanx_first_rho0_m=rho0,
-                second_contact_clearance_rad=none["second_contact_clearance_rad"])
+        out.update(second_phalanx_first=True, second_phalanx_first_rho0_m=rho0)
+    return out
 
 
 def _ejection(sweep: Sweep) -> dict:

@@ -40,13 +40,13 @@ C_RHO0, C_THP, C_TH1, C_STATE, C_LQ, C_EVENT, C_ITER, C_RES = range(8)
 N_ROW = 8
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def residual_scale(p, rho0):
     """Torque scale k_rho * rho0 * l [N*m] against which |S| is judged."""
     return p[I_KRHO] * abs(rho0) * p[I_L]
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def _max_abs(v):
     return max(abs(v[0]), abs(v[1]))
 
@@ -95,11 +95,16 @@ def newton(psi, rho0, p, l_q, ws, S):
     return (OK if norm <= tol else NOT_CONVERGED), MAX_NEWTON, norm
 
 
-@njit(cache=True)
-def _predict(psi_from, rho0_from, rho0_to, p, l_q, ws, out):
-    """Tangent predictor out = psi_from + T (rho0_to - rho0_from) (falls back to psi_from)."""
+@njit(cache=True, inline='always')
+def _predict(psi_from, rho0_from, rho0_to, p, l_q, ws, out, filled):
+    """Tangent predictor out = psi_from + T (rho0_to - rho0_from) (falls back to psi_from).
+
+    ``filled``: the kinematics in ``ws`` are already those at psi_from (and l_q).
+    """
     out[0], out[1] = psi_from[0], psi_from[1]
-    if rho0_to == rho0_from or not fill_kinematics(psi_from[0], psi_from[1], p, l_q, ws):
+    if rho0_to == rho0_from:
+        return
+    if not filled and not fill_kinematics(psi_from[0], psi_from[1], p, l_q, ws):
         return
     T = ws[19][1]  # W_VEC row 1
     transmission_from_workspace(rho0_from, ws, T)
@@ -114,12 +119,19 @@ def solve_from(psi_from, rho0_from, rho0_to, p, l_q, ws, S, psi_out):
 
     Tries the tangent predictor, then the plain previous solution, then halves
     the rho0 increment (up to 2^12 sub-steps). Returns (status, iterations, |S|).
+    On success ``ws`` holds the kinematics at psi_out.
     """
+    return _solve_from(psi_from, rho0_from, rho0_to, p, l_q, ws, S, psi_out, False)
+
+
+@njit(cache=True)
+def _solve_from(psi_from, rho0_from, rho0_to, p, l_q, ws, S, psi_out, filled):
+    """``solve_from``; ``filled``: ``ws`` already holds the kinematics at psi_from (saves one fill)."""
     tmp, cur = ws[19][2], ws[19][3]  # W_VEC rows 2, 3
     total = 0
     for guess_kind in range(2):
         if guess_kind == 0:
-            _predict(psi_from, rho0_from, rho0_to, p, l_q, ws, tmp)
+            _predict(psi_from, rho0_from, rho0_to, p, l_q, ws, tmp, filled)
         else:
             tmp[0], tmp[1] = psi_from[0], psi_from[1]
         status, it, norm = newton(tmp, rho0_to, p, l_q, ws, S)
@@ -135,7 +147,7 @@ def solve_from(psi_from, rho0_from, rho0_to, p, l_q, ws, S, psi_out):
         for j in range(1, n + 1):
             r_prev = rho0_from + (rho0_to - rho0_from) * (j - 1) / n
             r_next = rho0_from + (rho0_to - rho0_from) * j / n
-            _predict(cur, r_prev, r_next, p, l_q, ws, tmp)
+            _predict(cur, r_prev, r_next, p, l_q, ws, tmp, j > 1)  # filled by the last sub-step
             status, it, norm = newton(tmp, r_next, p, l_q, ws, S)
             total += it
             if status != OK:
@@ -197,7 +209,7 @@ def locate_event(idx, rho_a, psi_a, rho_b, psi_b, p, l_q, ws, S, psi_out):
     return OK, b, iters
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def _write_row(out, row, rho0, psi, state, l_q, is_event, iters, res):
     out[row, C_RHO0], out[row, C_THP], out[row, C_TH1] = rho0, psi[0], psi[1]
     out[row, C_STATE], out[row, C_LQ], out[row, C_EVENT] = state, l_q, is_event
@@ -233,6 +245,9 @@ def _sweep(rho0s, p, psi_start, state0, l_q0, exact, out, ws, vecs):
     status, _, _ = newton(prev, prev_rho0, p, l_q, ws, S)
     if status != OK:
         prev[0], prev[1] = psi_start[0], psi_start[1]
+    # ``filled``: ws holds the kinematics at prev (true after each successful solve),
+    # which spares the predictor one evaluation per point.
+    filled = status == OK
     row = 0
     max_rows = out.shape[0]
     for k in range(rho0s.shape[0]):
@@ -244,7 +259,8 @@ def _sweep(rho0s, p, psi_start, state0, l_q0, exact, out, ws, vecs):
                     l_q = frozen_l_q(prev[0], prev[1], p)
                 state = new_state
                 fill_springs(p, state, ws)
-        status, iters, res = solve_from(prev, prev_rho0, r0, p, l_q, ws, S, psi)
+                filled = False  # l_q may have changed
+        status, iters, res = _solve_from(prev, prev_rho0, r0, p, l_q, ws, S, psi, filled)
         if status != OK:
             return row, status, k, r0
         if exact:
@@ -265,16 +281,17 @@ def _sweep(rho0s, p, psi_start, state0, l_q0, exact, out, ws, vecs):
                     l_q = frozen_l_q(ev[0], ev[1], p)
                 state = target
                 fill_springs(p, state, ws)
-                fill_kinematics(ev[0], ev[1], p, l_q, ws)
+                filled = fill_kinematics(ev[0], ev[1], p, l_q, ws)
                 residual_into(ev, ev_rho0, ws, S)
                 if row < max_rows:
                     _write_row(out, row, ev_rho0, ev, state, l_q, 1.0, it, _max_abs(S))
                 row += 1
                 prev[0], prev[1] = ev[0], ev[1]
                 prev_rho0 = ev_rho0
-                status, iters, res = solve_from(prev, prev_rho0, r0, p, l_q, ws, S, psi)
+                status, iters, res = _solve_from(prev, prev_rho0, r0, p, l_q, ws, S, psi, filled)
                 if status != OK:
                     return row, status, k, r0
+        filled = True
         if row < max_rows:
             _write_row(out, row, r0, psi, state, l_q, 0.0, iters, res)
         row += 1

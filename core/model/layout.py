@@ -64,7 +64,6 @@ LINKS = (
 BODIES = (
     ("proximal phalanx", ("O", "pivot_d", "distal")),
     ("second phalanx", ("distal", "b_c", "tip")),
-    ("crank d", ("attach", "c_d")),
 )
 
 

@@ -17,7 +17,7 @@ from .statics import borrowed
 from .stiffness import transmission_from_workspace
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def paper_step(psi, rho0, drho0, p, state, l_q, ws, T):
     """One QSM step in place: psi += T(psi, rho0) drho0, then the contact test.
 

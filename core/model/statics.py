@@ -57,7 +57,7 @@ def borrowed(typingctx, arrays):
     return None
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def contact_force(ws, i):
     """Object force on the finger at contact i, f_i = -k_i (x_i - x_ic) [N], Eq. (19)."""
     x, k_con, anchor = ws[6], ws[16], ws[17]
@@ -91,7 +91,7 @@ def actuator_torque(rho0, ws):
     return ws[15][0] * (ws[3][0] - rho0)
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def internal_generalized_forces(psi, rho0, ws, out):
     """tau_psi + G^T tau_lambda + H^T tau_rho [N*m]: every term of Eq. (21) but the contacts."""
     lam, G, rho, H = ws[0], ws[1], ws[3], ws[4]
@@ -108,7 +108,7 @@ def internal_generalized_forces(psi, rho0, ws, out):
         out[j] += H[0, j] * tau_rho
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def residual_into(psi, rho0, ws, S):
     """Static equilibrium S(psi, rho0) [N*m] into ``S``, Eq. (21) (kinematics already filled)."""
     internal_generalized_forces(psi, rho0, ws, S)
