@@ -14,7 +14,12 @@ def command(config, mechanisms):
     whether it can run: the four-bar workspace computed from the geometry (beside
     the paper's printed range), the closure residual of the rest angles, th_pc,
     th_qc, l_p, l_q, and whether the sweep stays inside the workspace (a trial
-    KSM sweep, with the contact events it finds).
+    KSM sweep, with the contact events it finds); then the design diagnostics
+    of that sweep: the closing sequence (sequential, coupled or simultaneous,
+    with the measured th_q change before the first contact), whether the
+    second phalanx reaches the object first (and at which rho0), the smallest
+    ejection margins of Eq. (22) and where, the grasp forces at the end of the
+    sweep, and an exit from the four-bar workspace.
 
     Exit 0 when the config can run; otherwise the first problem is reported on
     stderr (exit 2 invalid input, 3 numerical failure).
@@ -60,6 +65,9 @@ def _describe(cfg, c, paper_workspace) -> str:
         lines.append(f"  sweep               th_1 stays in [{c.sweep_th_1[0]:.4f}, "
                      f"{c.sweep_th_1[1]:.4f}] rad, inside the workspace; contact events at "
                      f"rho0 = {events} mm")
+    if c.diagnostics is not None:
+        for k, line in enumerate(c.diagnostics.summary()):
+            lines.append(f"  {'design' if k == 0 else '':<19} {line}")
     for problem in c.problems:
         lines.append(f"  PROBLEM             {problem}")
     return "\n".join(lines)

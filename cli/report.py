@@ -11,16 +11,22 @@ from cli.options import config_argument, output_options, progress_bar, resolve_o
 @output_options
 def command(config, out, overwrite):
     """Reproduce the paper: Figs. 4, 5 and 6, the finger drawn, and the tables
-    (contact events, ejection margins, timings, paper vs tool) in
-    DIR/report/index.html, with every figure beside it as PNG and SVG, all of
-    them in figures.pdf, an animated GIF of the grasp and facts.json (every
-    number the page quotes).
+    (contact events, design diagnostics, ejection margins, timings, paper vs
+    tool) in DIR/report/index.html, with every figure beside it as PNG and
+    SVG, all of them in figures.pdf, an animated GIF of the grasp and
+    facts.json (every number the page quotes).
+
+    Beyond the paper: when CONFIG lists QSM variants (report.variants; the
+    paper's config lists paper, event, corrector, heun, event+corrector), the
+    error study runs them at every step too, and the page adds the error
+    against step (fitted orders) and against wall time; when DIR holds a
+    design map (finger design-map ... -o DIR), its heatmaps.
 
     With no CONFIG, the paper's (configs/paper.yaml). The studies it needs (the
     exact KSM sweep of every mechanism, the error study of Fig. 6) are reused
     from DIR when its manifest.json lists them with the same config SHA-256 and
     intact files; the missing ones are run and written to DIR first, as
-    `finger sweep` and `finger error-study` would. Files of an earlier run made
+    `finger sweep` and `finger error-study [--variants ...]` would. Files of an earlier run made
     from another config are not replaced unless --overwrite. DIR/report is
     replaced once the new report is complete.
 

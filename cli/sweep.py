@@ -12,6 +12,36 @@ MODEL_CHOICES = ("ksm", "qsm")  # = core.studies.MODELS (not imported here: keep
 SWITCHING_CHOICES = ("exact", "paper")  # = core.studies.SWITCHING
 
 
+class VariantChoice(click.Choice):
+    """A QSM variant, one of ``core.model.api_variants.VARIANTS``.
+
+    The registry is read on first use (a variant given, or the help shown),
+    not when the command is imported, so ``finger --help`` loads no model. The
+    parts of a combination may come in any order: "corrector+event" is
+    "event+corrector".
+    """
+
+    def __init__(self):
+        super().__init__((), case_sensitive=False)
+
+    @property
+    def choices(self):
+        from core.model.api_variants import VARIANTS
+        return VARIANTS
+
+    @choices.setter
+    def choices(self, _value):  # click.Choice.__init__ assigns it; the registry wins
+        pass
+
+    def convert(self, value, param, ctx):
+        from core.model.api_variants import canonical_variant
+        try:
+            value = canonical_variant(value)
+        except ValueError:
+            pass  # click.Choice reports it, listing the choices
+        return super().convert(value, param, ctx)
+
+
 @click.command("sweep")
 @config_argument()
 @mechanism_option()
@@ -23,17 +53,24 @@ SWITCHING_CHOICES = ("exact", "paper")  # = core.studies.SWITCHING
               help="QSM increment of rho0, with units (20um, 0.02 mm; bare number = mm). "
                    "Repeat or separate by commas for several runs. Default: the config's "
                    "qsm.steps. Only with --model qsm.")
+@click.option("--variant", type=VariantChoice(), default=None,
+              help="QSM algorithm (default: the config's qsm.variant, itself paper): paper = "
+                   "the paper's (Sect. 3.3.3); event = a contact event located inside the step, "
+                   "which is split there; corrector = one Newton iteration per step; heun = "
+                   "second-order predictor; combinations joined by '+'. A run of another "
+                   "variant than paper is named qsm_<m>_<step>_<variant>. Only with --model qsm.")
 @click.option("--switching", type=click.Choice(SWITCHING_CHOICES), default=None,
               help="KSM contact switching: exact (default) = contact events located by root "
                    "finding and written as rows of their own; paper = the rule tested on the "
                    "previous step's solution, as the paper does. Only with --model ksm.")
 @output_options
-def command(config, mechanisms, model, steps, switching, out, overwrite):
+def command(config, mechanisms, model, steps, variant, switching, out, overwrite):
     """Run the rho0 sweep of CONFIG for each mechanism (all by default).
 
     Writes, per run, a Parquet table and an MCAP recording into the output
     folder with a manifest.json, e.g. ksm_a.parquet, ksm_a.mcap (KSM) or
-    qsm_a_20um.parquet (QSM). Refuses to replace earlier files unless
+    qsm_a_20um.parquet (QSM; qsm_a_20um_event+corrector.parquet for another
+    variant than the paper's). Refuses to replace earlier files unless
     --overwrite.
 
     \b
@@ -41,6 +78,7 @@ def command(config, mechanisms, model, steps, switching, out, overwrite):
       finger sweep configs/paper.yaml
       finger sweep configs/paper.yaml -m a -m d --switching paper -o outputs/paper-switching
       finger sweep configs/paper.yaml -m a --model qsm --step 0.2mm,20um
+      finger sweep configs/paper.yaml -m a --model qsm --step 0.2mm --variant event+corrector
     """
     from core.config import load_config
     from core.studies import planned_sweep_files, sweep_study
@@ -48,14 +86,16 @@ def command(config, mechanisms, model, steps, switching, out, overwrite):
     steps = [s for group in steps for s in group]
     if steps and model != "qsm":
         raise click.UsageError("--step applies to --model qsm only")
+    if variant is not None and model != "qsm":
+        raise click.UsageError("--variant applies to --model qsm only")
     if switching is not None and model != "ksm":
         raise click.UsageError("--switching applies to --model ksm only (the QSM tests contacts "
                                "at the end of each step; its reference is the exact KSM)")
     folder, overwrite = resolve_output(out, overwrite)
     cfg = load_config(config)
     exact = switching != "paper"
-    total = len(planned_sweep_files(cfg, mechanisms, model, steps, exact))  # 2 files per run
+    total = len(planned_sweep_files(cfg, mechanisms, model, steps, exact, variant))  # 2 per run
     with progress_bar(total, "sweep") as tick:
         result = sweep_study(cfg, folder, mechanisms=mechanisms, model=model, steps=steps,
-                             exact=exact, overwrite=overwrite, progress=tick)
+                             exact=exact, overwrite=overwrite, progress=tick, variant=variant)
     say(format_files(result.entries, folder))

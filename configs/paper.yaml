@@ -79,3 +79,10 @@ sweep:
 # Sect. 3.3.3, Fig. 6: QSM increments of rho0 (100 to 1e5 iterations, notes 11).
 qsm:
   steps: [0.2 mm, 20 um, 2 um, 0.2 um]
+
+# Beyond the paper (issue 6): the QSM variants `finger report` compares with the
+# paper's QSM at every step of qsm.steps (figures of error against step and
+# against wall time). The paper's algorithm stays the default everywhere
+# (qsm.variant, not set here, is "paper").
+report:
+  variants: [paper, event, corrector, heun, event+corrector]

@@ -207,6 +207,8 @@ class StudyConfig:
     sweep: Sweep
     qsm_steps: tuple[float, ...]
     drawing: Drawing
+    qsm_variant: str = "paper"  # QSM algorithm of `finger sweep --model qsm` (qsm.variant)
+    report_variants: tuple[str, ...] = ()  # QSM variants the report compares (report.variants)
 
 
 # --- schema ------------------------------------------------------------------
@@ -236,7 +238,10 @@ _SECTIONS: dict[str, dict[str, _Field]] = {
         "q_c": _Field(LENGTH, point=True),
     },
 }
-_TOP_KEYS = ("finger", "mechanisms", "sweep", "qsm")
+_TOP_KEYS = ("finger", "mechanisms", "sweep", "qsm", "report")
+_REQUIRED_TOP_KEYS = ("finger", "mechanisms", "sweep", "qsm")
+_QSM_KEYS = ("steps", "variant")
+_REPORT_KEYS = ("variants",)
 _SWEEP_KEYS = ("rho0_start", "rho0_stop", "points")
 _NAME = re.compile(r"[A-Za-z0-9_.-]+\Z")
 
@@ -251,16 +256,19 @@ def load_config(path: str | os.PathLike) -> StudyConfig:
     text = _decode(data_bytes, file)
     data = _parse_yaml(text, file)
     reader = _Reader(file)
-    reader.mapping(data, "", _TOP_KEYS, required=_TOP_KEYS)
+    reader.mapping(data, "", _TOP_KEYS, required=_REQUIRED_TOP_KEYS)
     base = reader.finger(data["finger"], "finger", complete=True, extra=())
     mechanisms = reader.mechanisms(data["mechanisms"], base)
     sweep = reader.sweep(data["sweep"])
     steps = reader.qsm_steps(data["qsm"])
+    variant = reader.qsm_variant(data["qsm"])
+    report_variants = reader.report_variants(data.get("report", {}))
     return StudyConfig(
         path=Path(path), text=text, sha256=hashlib.sha256(data_bytes).hexdigest(),
-        resolved=_resolved(base, mechanisms, sweep, steps),
+        resolved=_resolved(base, mechanisms, sweep, steps, variant, report_variants),
         finger=_design(base), mechanisms={m.name: m for m, _ in mechanisms},
         sweep=sweep, qsm_steps=steps, drawing=Drawing(base["geometry"]["n"]),
+        qsm_variant=variant, report_variants=report_variants,
     )
 
 
@@ -427,13 +435,45 @@ class _Reader:
 
     def qsm_steps(self, data: Any) -> tuple[float, ...]:
         """The QSM increments of rho0 [m], each positive."""
-        self.mapping(data, "qsm", ("steps",), required=("steps",))
+        self.mapping(data, "qsm", _QSM_KEYS, required=("steps",))
         steps = data["steps"]
         if not isinstance(steps, list) or not steps:
             self.fail("qsm.steps", "expected a non-empty list of lengths (e.g. [0.2 mm, 20 um])",
                       steps)
         step = _Field(LENGTH, POSITIVE)
         return tuple(self.value(s, f"qsm.steps[{i}]", step) for i, s in enumerate(steps))
+
+    def variant(self, raw: Any, key: str) -> str:
+        """A QSM variant name, as its registry key (``core.model.api_variants.VARIANTS``):
+        "paper", or "event", "heun", "corrector" joined by "+" in any order."""
+        from core.model.api_variants import VARIANTS, canonical_variant
+
+        if not isinstance(raw, str):
+            self.fail(key, "expected the name of a QSM variant (e.g. 'event+corrector')", raw)
+        try:
+            return canonical_variant(raw)
+        except ValueError:
+            self.fail(key, "unknown QSM variant; known: " + ", ".join(VARIANTS)
+                      + " (the parts event, heun, corrector may be joined by '+' in any order)", raw)
+
+    def qsm_variant(self, data: dict) -> str:
+        """``qsm.variant``: the QSM algorithm of a QSM sweep (default: the paper's)."""
+        return self.variant(data.get("variant", "paper"), "qsm.variant")
+
+    def report_variants(self, data: Any) -> tuple[str, ...]:
+        """``report.variants``: the QSM variants the report compares (none by default)."""
+        self.mapping(data, "report", _REPORT_KEYS)
+        raw = data.get("variants", [])
+        if not isinstance(raw, list):
+            self.fail("report.variants", "expected a list of QSM variant names "
+                                         "(e.g. [paper, event+corrector])", raw)
+        names: list[str] = []
+        for i, item in enumerate(raw):
+            name = self.variant(item, f"report.variants[{i}]")
+            if name in names:
+                self.fail(f"report.variants[{i}]", f"variant {name!r} is listed twice", item)
+            names.append(name)
+        return tuple(names)
 
 
 # --- conversions -------------------------------------------------------------
@@ -451,7 +491,8 @@ def _design(values: _Values) -> FingerDesign:
     return FingerDesign(**{f.name: flat[f.name] for f in fields(FingerDesign)})
 
 
-def _resolved(base: _Values, mechanisms, sweep: Sweep, steps) -> dict:
+def _resolved(base: _Values, mechanisms, sweep: Sweep, steps, variant: str = "paper",
+              report_variants=()) -> dict:
     """The whole config in SI, as YAML-ready strings (a valid config itself)."""
     return {
         "finger": _render(base),
@@ -459,7 +500,8 @@ def _resolved(base: _Values, mechanisms, sweep: Sweep, steps) -> dict:
                        for m, v in mechanisms},
         "sweep": {"rho0_start": _si(sweep.rho0_start, LENGTH),
                   "rho0_stop": _si(sweep.rho0_stop, LENGTH), "points": sweep.points},
-        "qsm": {"steps": [_si(s, LENGTH) for s in steps]},
+        "qsm": {"steps": [_si(s, LENGTH) for s in steps], "variant": variant},
+        "report": {"variants": list(report_variants)},
     }
 
 

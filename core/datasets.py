@@ -2,9 +2,14 @@
 
 Parquet (pyarrow): one row per sweep point, the columns of ``COLUMNS`` in SI
 units. Each field's metadata holds its ``unit`` and ``description``; the
-schema metadata holds the resolved config (``finger.config``, YAML) and the
+schema metadata holds the resolved config (``finger.config``, YAML), the
 provenance (``finger.provenance``, JSON: tool version, config SHA-256, run,
-measured wall-clock timings). Tables are built column-wise from numpy arrays.
+measured wall-clock timings) and, for a KSM run, its design diagnostics
+(``finger.diagnostics``, JSON: ``core.diagnostics.Diagnostics.as_dict``).
+Tables are built column-wise from numpy arrays. Summaries of an error study:
+``ERROR_COLUMNS`` (the paper's QSM, one row per step) and ``VARIANT_COLUMNS``
+(the QSM variants, one row per step and variant; ``variant_records`` reads
+one back with its measured wall times from the provenance).
 
 MCAP (the ``mcap`` package), JSON-encoded messages with JSON-schema channels:
 
@@ -14,8 +19,8 @@ MCAP (the ``mcap`` package), JSON-encoded messages with JSON-schema channels:
 * ``/finger/scene`` (``foxglove.SceneUpdate``): the finger's links, joints,
   contact points and object points (``core.model.layout``), to replay in
   Foxglove's 3D panel;
-* a metadata record ``finger`` (resolved config + provenance) and the config
-  file as an attachment.
+* a metadata record ``finger`` (resolved config + provenance, and the design
+  diagnostics of a KSM run) and the config file as an attachment.
 
 Log time is ``step_index * period`` with ``period`` chosen so that a run
 replays in ``REPLAY_SECONDS``: it depends on the row count only, never on the
@@ -38,6 +43,7 @@ import pyarrow.parquet as pq
 
 # --- columns -----------------------------------------------------------------
 _F, _I8, _I32, _I64, _B = pa.float64(), pa.int8(), pa.int32(), pa.int64(), pa.bool_()
+_S = pa.string()
 
 #: Every column of a run's table: name -> (arrow type, unit, description), in order.
 COLUMNS: dict[str, tuple[pa.DataType, str, str]] = {
@@ -54,7 +60,7 @@ COLUMNS: dict[str, tuple[pa.DataType, str, str]] = {
     "contact_state": (_I8, "1", "contact state of Sect. 3.3.1: 0 none, 1 first contact (p), 2 both"),
     "contact_p": (_B, "1", "contact p (first phalanx) established"),
     "contact_q": (_B, "1", "contact q (second phalanx) established"),
-    "is_event": (_B, "1", "row inserted at a located contact event (exact KSM only)"),
+    "is_event": (_B, "1", "row inserted at a located contact event (exact KSM, QSM variants with event)"),
     "l_q": (_F, "m", "distance of contact q from joint th_q, frozen at the second contact (0 before)"),
     "x_p": (_F, "m", "contact point on the first phalanx, x, Eq. (16)"),
     "y_p": (_F, "m", "contact point on the first phalanx, y, Eq. (16)"),
@@ -72,7 +78,8 @@ COLUMNS: dict[str, tuple[pa.DataType, str, str]] = {
     "S_p": (_F, "N*m", "static residual S, th_p component, Eq. (21)"),
     "S_1": (_F, "N*m", "static residual S, th_1 component, Eq. (21)"),
     "residual_norm": (_F, "N*m", "|S|_inf reported by Newton (KSM); 0 for QSM rows"),
-    "newton_iterations": (_I32, "1", "Newton iterations spent on this row (KSM); 0 for QSM rows"),
+    "newton_iterations": (_I32, "1", "Newton iterations spent on this row (KSM; QSM variants with "
+                                     "corrector: the corrector's); 0 for the paper's QSM"),
     "K_M_pp": (_F, "N*m/rad", "generalized stiffness K_M, (th_p, th_p) entry, Sect. 3.2.6"),
     "K_M_p1": (_F, "N*m/rad", "generalized stiffness K_M, (th_p, th_1) entry"),
     "K_M_11": (_F, "N*m/rad", "generalized stiffness K_M, (th_1, th_1) entry"),
@@ -107,7 +114,30 @@ ERROR_COLUMNS: dict[str, tuple[pa.DataType, str, str]] = {
     "rho0_at_max_err_theta_p": (_F, "m", "rho0 where |th_p(QSM) - th_p(KSM)| is largest"),
 }
 
+#: Columns of an error study's variant summary, one row per (QSM step, variant), from the
+#: records of ``core.variant_study.run_variant_error_study`` (same names and units, its
+#: ``RECORD_UNITS``). The measured wall times are provenance: see ``variant_records``.
+VARIANT_COLUMNS: dict[str, tuple[pa.DataType, str, str]] = {
+    "variant": (_S, "", "QSM variant (core.model.api_variants.VARIANTS); paper = the paper's algorithm"),
+    "step_m": (_F, "m", "QSM increment of rho0"),
+    "steps": (_I64, "1", "QSM steps of the run (grid points - 1)"),
+    "rows": (_I64, "1", "rows of the run, located contact events included"),
+    "events": (_I64, "1", "contact events located inside a step (variants with event) and written as rows"),
+    "max_error_theta_p_rad": (_F, "rad", "max over the grid rows of |th_p(QSM) - th_p(KSM)|, exact KSM"),
+    "max_error_rho0_m": (_F, "m", "rho0 where |th_p(QSM) - th_p(KSM)| is largest"),
+    "end_error_theta_p_rad": (_F, "rad", "|th_p(QSM) - th_p(KSM)| at the last rho0"),
+    "max_error_theta_q_rad": (_F, "rad", "max over the grid rows of |th_q(QSM) - th_q(KSM)|"),
+    "end_error_theta_q_rad": (_F, "rad", "|th_q(QSM) - th_q(KSM)| at the last rho0"),
+    "newton_iterations": (_I64, "1", "corrector Newton iterations of the run (0 without corrector)"),
+    "reference_error_theta_p_rad": (_F, "rad", "the exact KSM reference's own th_p error on this grid "
+                                               "(against 3 more Newton iterations at each row)"),
+    "fitted_order_theta_p": (_F, "1", "observed order: least-squares slope of log max th_p error against "
+                                      "log step over this variant's steps, errors above 1e-8 rad only; "
+                                      "NaN when fewer than two remain"),
+}
+
 CONFIG_KEY, PROVENANCE_KEY = b"finger.config", b"finger.provenance"
+DIAGNOSTICS_KEY = b"finger.diagnostics"
 
 
 def run_columns(sweep, reference=None) -> dict[str, np.ndarray]:
@@ -144,15 +174,16 @@ def run_columns(sweep, reference=None) -> dict[str, np.ndarray]:
 
 # --- Parquet -----------------------------------------------------------------
 def _spec(name: str):
-    for table in (COLUMNS, REFERENCE_COLUMNS, ERROR_COLUMNS):
+    for table in (COLUMNS, REFERENCE_COLUMNS, ERROR_COLUMNS, VARIANT_COLUMNS):
         if name in table:
             return table[name]
     raise KeyError(f"column {name!r} is not documented in core.datasets")
 
 
-def arrow_table(columns: dict[str, np.ndarray], *, config_yaml: str, provenance: dict) -> pa.Table:
+def arrow_table(columns: dict[str, np.ndarray], *, config_yaml: str, provenance: dict,
+                diagnostics: dict | None = None) -> pa.Table:
     """An Arrow table of ``columns`` with units in the field metadata and the
-    resolved config and provenance in the schema metadata."""
+    resolved config, provenance and (if given) design diagnostics in the schema metadata."""
     fields, arrays = [], []
     for name, values in columns.items():
         dtype, unit, description = _spec(name)
@@ -161,13 +192,17 @@ def arrow_table(columns: dict[str, np.ndarray], *, config_yaml: str, provenance:
         arrays.append(pa.array(np.asarray(values), type=dtype))
     meta = {CONFIG_KEY: config_yaml.encode(),
             PROVENANCE_KEY: json.dumps(provenance, sort_keys=True).encode()}
+    if diagnostics is not None:
+        meta[DIAGNOSTICS_KEY] = json.dumps(diagnostics, sort_keys=True).encode()
     return pa.Table.from_arrays(arrays, schema=pa.schema(fields, metadata=meta))
 
 
 def write_parquet(path: str | Path, columns: dict[str, np.ndarray], *, config_yaml: str,
-                  provenance: dict) -> int:
-    """Write ``columns`` as a Parquet file at ``path``; returns the row count."""
-    table = arrow_table(columns, config_yaml=config_yaml, provenance=provenance)
+                  provenance: dict, diagnostics: dict | None = None) -> int:
+    """Write ``columns`` as a Parquet file at ``path``; returns the row count.
+    ``diagnostics`` (JSON-able) goes to the schema metadata key ``finger.diagnostics``."""
+    table = arrow_table(columns, config_yaml=config_yaml, provenance=provenance,
+                        diagnostics=diagnostics)
     pq.write_table(table, str(path), compression="zstd")
     return table.num_rows
 
@@ -182,6 +217,32 @@ def parquet_metadata(path: str | Path) -> tuple[str, dict]:
     """(resolved config YAML, provenance dict) stored in a Parquet file's schema."""
     meta = pq.read_schema(str(path)).metadata
     return meta[CONFIG_KEY].decode(), json.loads(meta[PROVENANCE_KEY])
+
+
+def parquet_diagnostics(path: str | Path) -> dict | None:
+    """The design diagnostics stored in a Parquet file's schema (KSM runs), or None."""
+    meta = pq.read_schema(str(path)).metadata or {}
+    return json.loads(meta[DIAGNOSTICS_KEY]) if DIAGNOSTICS_KEY in meta else None
+
+
+def variant_records(path: str | Path) -> list[dict]:
+    """The records of a variant summary (``variants_<m>.parquet``) as
+    ``core.variant_study.run_variant_error_study`` returned them: its columns, plus
+    the measured ``wall_time_s``, ``time_per_step_s`` [s], ``cost_ratio_to_paper``
+    and the number of timed runs (``repeats``, median kept) of each row from the
+    provenance (``timings.runs``, same order)."""
+    table = pq.read_table(str(path)).to_pylist()
+    _, provenance = parquet_metadata(path)
+    timings = provenance.get("timings", {}).get("runs", [])
+    if len(timings) != len(table):
+        raise ValueError(f"{path}: {len(table)} rows but {len(timings)} timed runs in its provenance")
+    out = []
+    for row, t in zip(table, timings):
+        if (row["variant"], row["step_m"]) != (t["variant"], t["step_m"]):
+            raise ValueError(f"{path}: provenance timings are not in the order of the rows")
+        out.append({**row, **{k: t.get(k) for k in ("wall_time_s", "time_per_step_s",
+                                                     "cost_ratio_to_paper", "repeats")}})
+    return out
 
 
 # --- MCAP --------------------------------------------------------------------
@@ -461,12 +522,14 @@ def _scene_messages(columns, p: np.ndarray, rows: np.ndarray, period: int, dista
 
 def write_mcap(path: str | Path, columns: dict[str, np.ndarray], rows_psi: np.ndarray,
                p: np.ndarray, *, config_yaml: str, config_text: str, config_name: str,
-               provenance: dict, distal_length: float, tool: str) -> dict:
+               provenance: dict, distal_length: float, tool: str,
+               diagnostics: dict | None = None) -> dict:
     """Write one run as an MCAP recording at ``path``.
 
     ``columns`` is ``run_columns``'s table; ``rows_psi`` the sweep's raw rows
     (``Sweep.rows``) from which the stiffness terms are evaluated; ``p`` the
-    design vector; ``distal_length`` the drawn second phalanx [m]. Returns what
+    design vector; ``distal_length`` the drawn second phalanx [m]; ``diagnostics``
+    (a KSM run's, JSON-able) joins the ``finger`` metadata record. Returns what
     was recorded: message counts per topic, the stride and the log period [ns].
     """
     from mcap.writer import CompressionType, Writer
@@ -499,11 +562,11 @@ def write_mcap(path: str | Path, columns: dict[str, np.ndarray], rows_psi: np.nd
                 t = int(i) * period
                 writer.add_message(channel_id=channels[topic], log_time=t, publish_time=t,
                                    data=data, sequence=int(i))
-        writer.add_metadata("finger", {
-            "config": config_yaml,
-            "provenance": json.dumps(provenance, sort_keys=True),
-            "recording": json.dumps(info, sort_keys=True),
-        })
+        record = {"config": config_yaml, "provenance": json.dumps(provenance, sort_keys=True),
+                  "recording": json.dumps(info, sort_keys=True)}
+        if diagnostics is not None:
+            record["diagnostics"] = json.dumps(diagnostics, sort_keys=True)
+        writer.add_metadata("finger", record)
         writer.add_attachment(create_time=0, log_time=0, name=config_name,
                               media_type="application/yaml", data=config_text.encode())
         writer.finish()

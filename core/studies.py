@@ -4,12 +4,19 @@
   (exact contact events by default, or the paper's end-of-step switching) or
   the paper's QSM at given steps; every QSM run carries the exact KSM at each
   of its points as reference.
-* ``run_error_study``: the paper's Fig. 6 study, one QSM run per step, each
-  with the exact KSM at every QSM point, the discrepancies of th_p, th_q and
-  rho, the iteration counts and the measured wall time of every run.
+* ``run_error_study``: the paper's Fig. 6 study, one QSM run per step (and
+  per QSM variant asked for), each with the exact KSM at every QSM point, the
+  discrepancies of th_p, th_q and rho, the iteration counts and the measured
+  wall time of every run; with variants, also the variant error study of
+  ``core.variant_study`` (one record per variant and step, fitted orders).
 * ``sweep_study`` / ``error_study``: the same, written as Parquet + MCAP with a
   manifest (``core.output``), refusing to overwrite before any work is done.
-* ``check_config``: the diagnostics of ``finger check``.
+* ``check_config``: the diagnostics of ``finger check`` (geometry, and the
+  design diagnostics of ``core.diagnostics`` per mechanism).
+
+Every KSM run carries its design diagnostics (``core.diagnostics.diagnose``):
+in its Parquet schema metadata (``finger.diagnostics``), its MCAP metadata
+and its manifest entries (``diagnostics``).
 
 Model failures become one-line errors naming the config file and the
 mechanism: a sweep leaving the four-bar workspace is invalid input
@@ -50,6 +57,18 @@ PAPER_WORKSPACE = (0.9818, 1.8177)
 MAX_POINTS = 2_000_001
 #: Mechanism run by ``finger error-study`` when none is named (Fig. 6).
 DEFAULT_ERROR_MECHANISM = "a"
+#: The paper's QSM (Sect. 3.3.3): the default variant everywhere.
+PAPER_VARIANT = "paper"
+#: Timed runs per (variant, step) in the variant error study, the median kept: enough
+#: that every variant steps about VARIANT_TIMED_STEPS times in all (a 100-step run lasts
+#: ~0.1 ms, where one measurement is noise), at least VARIANT_TIMING_REPEATS.
+VARIANT_TIMING_REPEATS = 3
+VARIANT_TIMED_STEPS = 20_000
+
+
+def variant_timing_repeats(steps: int) -> int:
+    """Timed runs of a variant over ``steps`` QSM steps (the median of them is kept)."""
+    return max(VARIANT_TIMING_REPEATS, math.ceil(VARIANT_TIMED_STEPS / max(1, steps)))
 
 Progress = Callable[[str], None]  # called with a short label after each unit of work
 
@@ -103,6 +122,30 @@ def machine_info() -> dict:
             "numba": numba.__version__}
 
 
+def qsm_run_name(mechanism: str, step: float, variant: str = PAPER_VARIANT) -> str:
+    """File stem of a QSM run: qsm_a_20um (the paper's QSM), qsm_a_0.2mm_event+corrector."""
+    stem = f"qsm_{mechanism}_{step_label(step)}"
+    return stem if variant == PAPER_VARIANT else f"{stem}_{variant}"
+
+
+def canonical_variants(variants) -> list[str]:
+    """QSM variant names as registry keys (``core.model.api_variants.VARIANTS``), in the
+    order given, each once. StudyInputError for an unknown name."""
+    from core.model.api_variants import canonical_variant
+
+    names = []
+    for v in variants:
+        try:
+            key = canonical_variant(v)
+        except ValueError as exc:
+            raise StudyInputError(str(exc)) from None
+        if key not in names:
+            names.append(key)
+    if not names:
+        raise StudyInputError("no QSM variant given")
+    return names
+
+
 def step_label(step: float) -> str:
     """A QSM step [m] as used in file names: 2e-4 -> '0.2mm', 2e-5 -> '20um', 2e-7 -> '0.2um'."""
     for unit, scale, lower in (("mm", 1e-3, 1e-4), ("um", 1e-6, 1e-7), ("nm", 1e-9, 0.0)):
@@ -117,24 +160,26 @@ class RunResult:
     """One run along rho0 and how long it took.
 
     ``sweep`` is the model's ``core.model.api.Sweep``; for a QSM run
-    ``reference`` is the exact KSM at the same rho0 points (grid rows only).
+    ``reference`` is the exact KSM at the same rho0 points (one row per row of
+    the run: the grid, and the contact events a variant with "event" locates).
     ``wall_time`` and ``reference_wall_time`` [s] are measured, warm.
     """
 
     kind: str  # "ksm" or "qsm"
     mechanism: str
-    model: str  # "ksm-exact", "ksm-paper" or "qsm-paper"
+    model: str  # "ksm-exact", "ksm-paper" or "qsm-<variant>" (qsm-paper: the paper's QSM)
     step: float | None  # QSM increment of rho0 [m]; None for the KSM
     sweep: object
     wall_time: float
     reference: object | None = None
     reference_wall_time: float | None = None
+    variant: str = PAPER_VARIANT  # QSM variant (core.model.api_variants.VARIANTS)
 
     @property
     def name(self) -> str:
-        """File stem of the run: ksm_a, ksm_a_paper, qsm_a_20um."""
+        """File stem of the run: ksm_a, ksm_a_paper, qsm_a_20um, qsm_a_20um_event+corrector."""
         if self.kind == "qsm":
-            return f"qsm_{self.mechanism}_{step_label(self.step)}"
+            return qsm_run_name(self.mechanism, self.step, self.variant)
         return f"ksm_{self.mechanism}" + ("" if self.model == "ksm-exact" else "_paper")
 
     @property
@@ -143,10 +188,18 @@ class RunResult:
 
     @property
     def iterations(self) -> int:
-        """QSM: explicit steps (points - 1). KSM: Newton iterations of the whole sweep."""
+        """QSM: explicit steps (grid points - 1). KSM: Newton iterations of the whole sweep."""
         if self.kind == "qsm":
-            return self.rows - 1
+            return int(np.count_nonzero(self.sweep["is_event"] == 0)) - 1
         return int(self.sweep["newton_iterations"].sum())
+
+    @cached_property
+    def diagnostics(self):
+        """Design diagnostics of a KSM run (``core.diagnostics.Diagnostics``); None for the QSM."""
+        if self.kind != "ksm":
+            return None
+        from core.diagnostics import diagnose
+        return diagnose(self.sweep, self.sweep.design)
 
     @property
     def reference_iterations(self) -> int | None:
@@ -170,6 +223,8 @@ class RunResult:
     def timings(self) -> dict:
         """Measured wall times [s] and iteration counts, for provenance and the manifest."""
         out = {"wall_s": self.wall_time, "iterations": self.iterations}
+        if self.kind == "qsm" and self.variant != PAPER_VARIANT:
+            out["newton_iterations"] = int(self.sweep["newton_iterations"].sum())
         if self.reference is not None:
             out.update(reference_wall_s=self.reference_wall_time,
                        reference_iterations=self.reference_iterations)
@@ -178,20 +233,33 @@ class RunResult:
 
 @dataclass
 class ErrorStudy:
-    """The QSM runs of an error study (one per step), each with its KSM reference."""
+    """The QSM runs of an error study (one per step and variant), each with its KSM
+    reference, and, when variants were asked for, the records of the variant error
+    study (``core.variant_study.run_variant_error_study``)."""
 
     mechanism: str
     runs: list[RunResult]
     warmup_time: float = 0.0
+    variants: list[str] = field(default_factory=lambda: [PAPER_VARIANT])
+    variant_records: list[dict] | None = None
+    variant_wall_time: float = 0.0  # [s] the whole variant error study, measured
+    variant_repeats: dict = field(default_factory=dict)  # step [m] -> timed runs per variant
 
     @property
     def steps(self) -> list[float]:
-        return [r.step for r in self.runs]
+        """The steps [m], in order, each once."""
+        return list(dict.fromkeys(r.step for r in self.runs))
+
+    @property
+    def paper_runs(self) -> list[RunResult]:
+        """The runs of the paper's QSM (the rows of ``error_<m>.parquet``)."""
+        return [r for r in self.runs if r.variant == PAPER_VARIANT]
 
     def summary_columns(self) -> dict[str, np.ndarray]:
-        """One row per step (``core.datasets.ERROR_COLUMNS``): counts and error measures."""
+        """One row per step of the paper's QSM (``core.datasets.ERROR_COLUMNS``):
+        counts and error measures."""
         rows = []
-        for run in self.runs:
+        for run in self.paper_runs:
             err = {k: np.abs(v) for k, v in run.discrepancy().items()}
             worst = int(np.argmax(err["theta_p"]))
             rows.append({
@@ -207,8 +275,38 @@ class ErrorStudy:
         return {k: np.array([r[k] for r in rows]) for k in rows[0]} if rows else {}
 
     def timings(self) -> list[dict]:
-        """Per step: step [m], points, QSM and KSM iterations and wall times [s]."""
-        return [{"step": r.step, "points": r.rows, **r.timings()} for r in self.runs]
+        """Per step of the paper's QSM: step [m], points, QSM and KSM iterations and wall times [s]."""
+        return [{"step": r.step, "points": r.rows, **r.timings()} for r in self.paper_runs]
+
+    def variant_columns(self) -> dict[str, np.ndarray]:
+        """One row per (step, variant) (``core.datasets.VARIANT_COLUMNS``): the errors of
+        the variant error study, without its wall times, and each variant's fitted order."""
+        from core.datasets import VARIANT_COLUMNS
+        from core.variant_study import fitted_orders
+
+        records = self.variant_records or []
+        orders = fitted_orders(records)
+        cols = {}
+        for name in VARIANT_COLUMNS:
+            if name == "fitted_order_theta_p":
+                values = [math.nan if orders[r["variant"]] is None else orders[r["variant"]]
+                          for r in records]
+            else:
+                values = [r[name] for r in records]
+            cols[name] = np.asarray(values)
+        return cols
+
+    def variant_timings(self) -> list[dict]:
+        """Per (step, variant): the measured wall time of one run [s], per step [s] and its
+        ratio to the paper's QSM at the same step (None without a paper run)."""
+        records = self.variant_records or []
+        paper = {r["step_m"]: r["time_per_step_s"] for r in records if r["variant"] == PAPER_VARIANT}
+        return [{"variant": r["variant"], "step_m": r["step_m"], "wall_time_s": r["wall_time_s"],
+                 "time_per_step_s": r["time_per_step_s"],
+                 "repeats": self.variant_repeats.get(r["step_m"]),
+                 "cost_ratio_to_paper": (r["time_per_step_s"] / paper[r["step_m"]]
+                                         if paper.get(r["step_m"]) else None)}
+                for r in records]
 
 
 # --- validation --------------------------------------------------------------
@@ -352,9 +450,11 @@ def _model_call(config: StudyConfig, mechanism: str, model: str, fn, *args, **kw
         raise StudyFailed(str(config.path), mechanism, model, exc) from exc
 
 
-def warm_up(p: np.ndarray) -> float:
-    """Compile (or load from numba's cache) every kernel a study uses; returns the time [s]."""
+def warm_up(p: np.ndarray, variants=()) -> float:
+    """Compile (or load from numba's cache) every kernel a study uses, the kernels of
+    the QSM ``variants`` too; returns the time [s]."""
     from core.model.api import ksm_sweep, qsm_sweep
+    from core.model.api_variants import qsm_variant_sweep
     from core.model.points import stiffness_terms_rows
 
     t0 = time.perf_counter()
@@ -364,6 +464,9 @@ def warm_up(p: np.ndarray) -> float:
         ksm_sweep(p, grid, exact=False)
         qsm = qsm_sweep(p, grid)
         stiffness_terms_rows(qsm.rows, p)
+        for variant in variants:
+            if variant != PAPER_VARIANT:
+                qsm_variant_sweep(p, grid, variant)
     except ModelError:
         pass  # a design that fails here fails again, and is reported, in the timed run
     return time.perf_counter() - t0
@@ -380,40 +483,104 @@ def run_ksm(config: StudyConfig, mechanism: str, *, exact: bool = True) -> RunRe
     return RunResult("ksm", mechanism, model, None, sweep, wall)
 
 
-def run_qsm(config: StudyConfig, mechanism: str, step: float) -> RunResult:
-    """The paper's QSM at ``step`` [m] over the config's sweep, with the exact KSM
-    at every QSM point (one warm-started sweep) as reference."""
+def run_qsm(config: StudyConfig, mechanism: str, step: float,
+            variant: str = PAPER_VARIANT) -> RunResult:
+    """The QSM ``variant`` (default: the paper's) at ``step`` [m] over the config's
+    sweep, with the exact KSM at every QSM point (one warm-started sweep) as reference."""
+    return run_qsm_variants(config, mechanism, step, [variant])[0]
+
+
+def run_qsm_variants(config: StudyConfig, mechanism: str, step: float,
+                     variants=(PAPER_VARIANT,)) -> list[RunResult]:
+    """One QSM run per variant at ``step`` [m] over the config's sweep, each with the
+    exact KSM at every one of its points as reference.
+
+    The KSM along the grid runs once and is shared. "paper" runs the paper's
+    algorithm (``core.model.api.qsm_sweep``); any other variant
+    ``core.model.api_variants.qsm_variant_sweep``. Each run is timed on its own.
+    """
     from core.model.api import ksm_sweep, qsm_sweep
+    from core.model.api_variants import qsm_variant_sweep
 
     p = config.mechanisms[mechanism].design.as_vector()
     grid = qsm_points(config, step)
-    sweep, wall = _model_call(config, mechanism, "qsm-paper", qsm_sweep, p, grid)
     ref, ref_wall = _model_call(config, mechanism, "ksm-exact reference", ksm_sweep, p, grid,
                                 exact=True)
-    return RunResult("qsm", mechanism, "qsm-paper", step, sweep, wall, ref.grid_only(), ref_wall)
+    ref = ref.grid_only()
+    runs = []
+    for variant in variants:
+        model = f"qsm-{variant}"
+        if variant == PAPER_VARIANT:
+            sweep, wall = _model_call(config, mechanism, model, qsm_sweep, p, grid)
+        else:
+            sweep, wall = _model_call(config, mechanism, model, qsm_variant_sweep, p, grid, variant)
+        reference = _reference_at_rows(config, mechanism, p, sweep, ref)
+        runs.append(RunResult("qsm", mechanism, model, step, sweep, wall, reference, ref_wall,
+                              variant=variant))
+    return runs
+
+
+def _reference_at_rows(config: StudyConfig, mechanism: str, p: np.ndarray, sweep, grid_ref):
+    """The exact KSM at every row of a QSM run: ``grid_ref`` (the KSM on the grid, grid
+    rows only) at the grid rows, and at each event row (a variant with "event" writes
+    the rho0 where it switched a contact) the exact KSM at that rho0, from the grid's
+    first point. The grid rows are ``grid_ref``'s own, so they equal a paper run's."""
+    from core.model import ksm
+    from core.model.api import Sweep, ksm_sweep
+
+    events = sweep.rows[:, ksm.C_EVENT] == 1.0
+    if not events.any():
+        return grid_ref
+    at = np.concatenate([grid_ref.rows[:1, ksm.C_RHO0], sweep.rows[events, ksm.C_RHO0]])
+    extra, _ = _model_call(config, mechanism, "ksm-exact reference", ksm_sweep, p, at, exact=True)
+    extra = extra.grid_only()
+    if len(extra) != at.size or not np.array_equal(extra["rho0"], at):
+        raise StudyFailed(str(config.path), mechanism, "ksm-exact reference",
+                          ModelError("the KSM reference missed a QSM event row"))
+    rows = np.empty((len(sweep), grid_ref.rows.shape[1]))
+    rows[~events], rows[events] = grid_ref.rows, extra.rows[1:]
+    columns = {}
+    for name, values in grid_ref.columns.items():
+        merged = np.empty(len(sweep), dtype=np.asarray(values).dtype)
+        merged[~events], merged[events] = values, extra[name][1:]
+        columns[name] = merged
+    return Sweep("ksm", p, rows, columns)
 
 
 def run_sweep(config: StudyConfig, mechanisms=None, model: str = "ksm", steps=None,
-              exact: bool = True, progress: Progress | None = None) -> list[RunResult]:
+              exact: bool = True, progress: Progress | None = None,
+              variant: str | None = None) -> list[RunResult]:
     """The config's sweep for each mechanism (all by default).
 
     ``model`` "ksm" (``exact`` contact events, or the paper's end-of-step
     switching) or "qsm" at each of ``steps`` [m] (default: the config's
-    ``qsm.steps``). Raises ConfigError / StudyInputError (invalid input) or
-    StudyFailed (numerical failure).
+    ``qsm.steps``) with the QSM ``variant`` (default: the config's
+    ``qsm.variant``, itself "paper" by default). Raises ConfigError /
+    StudyInputError (invalid input) or StudyFailed (numerical failure).
     """
     names, steps = _plan_sweep(config, mechanisms, model, steps)
+    variant = sweep_variant(config, model, variant)
     runs = []
     for name in names:
-        warm_up(config.mechanisms[name].design.as_vector())
+        warm_up(config.mechanisms[name].design.as_vector(), [variant] if variant else [])
         if model == "ksm":
             runs.append(run_ksm(config, name, exact=exact))
             _tick(progress, runs[-1].name)
         else:
             for step in steps:
-                runs.append(run_qsm(config, name, step))
+                runs.append(run_qsm(config, name, step, variant))
                 _tick(progress, runs[-1].name)
     return runs
+
+
+def sweep_variant(config: StudyConfig, model: str, variant: str | None) -> str | None:
+    """The QSM variant of a sweep: ``variant``, else the config's ``qsm.variant``;
+    None for the KSM (StudyInputError if one is given for it)."""
+    if model != "qsm":
+        if variant is not None:
+            raise StudyInputError("a QSM variant applies to the QSM only (--model qsm)")
+        return None
+    return canonical_variants([variant if variant is not None else config.qsm_variant])[0]
 
 
 def _plan_sweep(config, mechanisms, model, steps, check_reach=True):
@@ -430,16 +597,51 @@ def _plan_sweep(config, mechanisms, model, steps, check_reach=True):
 
 
 def run_error_study(config: StudyConfig, mechanism: str | None = None, steps=None,
-                    progress: Progress | None = None) -> ErrorStudy:
-    """Fig. 6: for each step [m] (default: the config's), the paper's QSM and the
-    exact KSM at every QSM point, with discrepancies, iterations and wall times."""
+                    progress: Progress | None = None, variants=None,
+                    variant_runs: bool = True) -> ErrorStudy:
+    """Fig. 6: for each step [m] (default: the config's), the QSM and the exact KSM
+    at every QSM point, with discrepancies, iterations and wall times.
+
+    ``variants`` (names of ``core.model.api_variants.VARIANTS``): None runs the
+    paper's QSM only, as the paper does. Given, each variant runs at every step
+    and the variant error study (``core.variant_study``: errors against the
+    exact KSM, wall time of the compiled stepping loop, median of
+    ``variant_timing_repeats`` runs) is recorded too. ``variant_runs`` False keeps
+    only the paper's QSM runs (the variants then appear in the summary only).
+    """
+
     name, steps = _plan_error_study(config, mechanism, steps)
-    warm = warm_up(config.mechanisms[name].design.as_vector())
+    names = canonical_variants(variants if variants is not None else [PAPER_VARIANT])
+    p = config.mechanisms[name].design.as_vector()
+    warm = warm_up(p, names)
     runs = []
     for step in steps:
-        runs.append(run_qsm(config, name, step))
-        _tick(progress, runs[-1].name)
-    return ErrorStudy(name, runs, warm)
+        for run in run_qsm_variants(config, name, step, _run_variants(names, variant_runs)):
+            runs.append(run)
+            _tick(progress, run.name)
+    study = ErrorStudy(name, runs, warm, names)
+    if variants is not None:
+        _variant_study(config, name, steps, study)
+        _tick(progress, f"variants_{name}")
+    return study
+
+
+def _variant_study(config: StudyConfig, name: str, steps, study: ErrorStudy) -> None:
+    """The variant error study of ``core.variant_study``, one step at a time (each with
+    its own number of timed repeats), into ``study``; records in the order steps x variants."""
+    from core.variant_study import run_variant_error_study
+
+    p = config.mechanisms[name].design.as_vector()
+    t0 = time.perf_counter()
+    study.variant_records = []
+    for step in steps:
+        repeats = variant_timing_repeats(len(qsm_points(config, step)) - 1)
+        records, _ = _model_call(config, name, "qsm variants", run_variant_error_study, p,
+                                 config.sweep.rho0_start, config.sweep.rho0_stop, [step],
+                                 study.variants, repeats=repeats)
+        study.variant_records += records
+        study.variant_repeats[step] = repeats
+    study.variant_wall_time = time.perf_counter() - t0
 
 
 def _plan_error_study(config, mechanism, steps, check_reach=True):
@@ -477,20 +679,46 @@ def run_files(names) -> list[str]:
     return [f"{stem}.{ext}" for stem in names for ext in ("parquet", "mcap")]
 
 
-def planned_sweep_files(config, mechanisms=None, model="ksm", steps=None, exact=True) -> list[str]:
+def planned_sweep_files(config, mechanisms=None, model="ksm", steps=None, exact=True,
+                        variant=None) -> list[str]:
     """The file names ``sweep_study`` will write (nothing is computed)."""
     names, steps = _plan_sweep(config, mechanisms, model, steps, check_reach=False)
+    variant = sweep_variant(config, model, variant)
     if model == "ksm":
         stems = [f"ksm_{n}" + ("" if exact else "_paper") for n in names]
     else:
-        stems = [f"qsm_{n}_{step_label(s)}" for n in names for s in steps]
+        stems = [qsm_run_name(n, s, variant) for n in names for s in steps]
     return run_files(stems)
 
 
-def planned_error_files(config, mechanism=None, steps=None) -> list[str]:
-    """The file names ``error_study`` will write (nothing is computed)."""
+def _run_variants(names: list[str], variant_runs: bool) -> list[str]:
+    """The variants whose runs an error study keeps (and writes): all, or the paper's only."""
+    return names if variant_runs else [v for v in names if v == PAPER_VARIANT]
+
+
+def planned_error_files(config, mechanism=None, steps=None, variants=None,
+                        variant_runs: bool = True) -> list[str]:
+    """The file names ``error_study`` will write (nothing is computed): each run's
+    Parquet + MCAP, ``error_<m>.parquet`` when the paper's QSM runs, and
+    ``variants_<m>.parquet`` when ``variants`` are given."""
     name, steps = _plan_error_study(config, mechanism, steps, check_reach=False)
-    return run_files(f"qsm_{name}_{step_label(s)}" for s in steps) + [f"error_{name}.parquet"]
+    names = canonical_variants(variants if variants is not None else [PAPER_VARIANT])
+    files = run_files(qsm_run_name(name, s, v) for s in steps
+                      for v in _run_variants(names, variant_runs))
+    if PAPER_VARIANT in names:
+        files.append(f"error_{name}.parquet")
+    if variants is not None:
+        files.append(f"variants_{name}.parquet")
+    return files
+
+
+def error_study_ticks(config, mechanism=None, steps=None, variants=None,
+                      variant_runs: bool = True) -> int:
+    """How many times ``error_study`` calls ``progress``: twice per run (computed,
+    written), once more for the variant error study."""
+    files = planned_error_files(config, mechanism, steps, variants, variant_runs)
+    runs = sum(f.endswith(".mcap") for f in files)
+    return 2 * runs + (variants is not None)
 
 
 def _now() -> str:
@@ -510,6 +738,10 @@ def _entry(config: StudyConfig, study: str, fmt: str, run: RunResult | None, **e
         base.update(kind=run.kind, mechanism=run.mechanism, model=run.model, step=run.step,
                     step_label=step_label(run.step) if run.step else None, rows=run.rows,
                     timings=run.timings())
+        if run.kind == "qsm":
+            base["variant"] = run.variant
+        if run.diagnostics is not None:
+            base["diagnostics"] = run.diagnostics.as_dict()
     return {**base, **extra}
 
 
@@ -522,18 +754,23 @@ def write_run(session, config: StudyConfig, run: RunResult, study: str,
     mech = config.mechanisms[run.mechanism]
     run_info = {"kind": run.kind, "mechanism": run.mechanism, "model": run.model,
                 "step_m": run.step, "rows": run.rows}
+    if run.kind == "qsm":
+        run_info["variant"] = run.variant
     prov = _provenance(config, study, {"run": run_info, "timings": run.timings(),
                                        "machine": machine or machine_info()})
+    diagnostics = run.diagnostics.as_dict() if run.diagnostics is not None else None
     t0 = time.perf_counter()
     name = f"{run.name}.parquet"
-    write_parquet(session.stage(name), run.columns, config_yaml=config_yaml, provenance=prov)
+    write_parquet(session.stage(name), run.columns, config_yaml=config_yaml, provenance=prov,
+                  diagnostics=diagnostics)
     session.add(name, _entry(config, study, "parquet", run, write_s=time.perf_counter() - t0))
     t0 = time.perf_counter()
     name = f"{run.name}.mcap"
     info = write_mcap(session.stage(name), run.columns, run.sweep.rows, mech.design.as_vector(),
                       config_yaml=config_yaml, config_text=config.text,
                       config_name=config.path.name, provenance=prov,
-                      distal_length=mech.drawing.n, tool=f"finger {tool_version()}")
+                      distal_length=mech.drawing.n, tool=f"finger {tool_version()}",
+                      diagnostics=diagnostics)
     session.add(name, _entry(config, study, "mcap", run, frames=info["frames"],
                              stride=info["stride"], log_period_ns=info["log_period_ns"],
                              write_s=time.perf_counter() - t0))
@@ -541,24 +778,27 @@ def write_run(session, config: StudyConfig, run: RunResult, study: str,
 
 def sweep_study(config: StudyConfig, out: str | os.PathLike, *, mechanisms=None,
                 model: str = "ksm", steps=None, exact: bool = True, overwrite: bool = False,
-                progress: Progress | None = None) -> StudyOutput:
+                progress: Progress | None = None, variant: str | None = None) -> StudyOutput:
     """``run_sweep``, then every run's Parquet + MCAP and the manifest in ``out``.
 
     Refuses (OutputExistsError) before computing if a file exists and not
     ``overwrite``; writes nothing if a run fails or is interrupted.
     ``progress`` is called twice per run: once computed, once written.
+    ``variant``: the QSM variant (default: the config's ``qsm.variant``).
     """
     from core.output import OutputSession
 
-    files = planned_sweep_files(config, mechanisms, model, steps, exact)
+    files = planned_sweep_files(config, mechanisms, model, steps, exact, variant)
     t0 = time.perf_counter()
     machine = machine_info()
     study = {"study": "sweep", "model": model, "switching": "exact" if exact else "paper",
              "config_path": str(config.path), "config_sha256": config.sha256,
              "tool_version": tool_version(), "created_utc": _now(), "machine": machine}
+    if model == "qsm":
+        study["variant"] = sweep_variant(config, model, variant)
     with OutputSession(Path(out), overwrite, study) as session:
         session.claim(files)
-        runs = run_sweep(config, mechanisms, model, steps, exact, progress)
+        runs = run_sweep(config, mechanisms, model, steps, exact, progress, variant)
         for run in runs:
             write_run(session, config, run, "sweep", machine)
             _tick(progress, f"wrote {run.name}")
@@ -568,16 +808,18 @@ def sweep_study(config: StudyConfig, out: str | os.PathLike, *, mechanisms=None,
 
 
 def error_study(config: StudyConfig, out: str | os.PathLike, *, mechanism: str | None = None,
-                steps=None, overwrite: bool = False,
-                progress: Progress | None = None) -> StudyOutput:
-    """``run_error_study`` written to ``out``: each step's QSM run (Parquet + MCAP,
-    with the KSM reference and the discrepancies) and ``error_<mechanism>.parquet``
-    (one row per step), with wall times in the manifest and provenance.
-    ``progress`` is called twice per step: once computed, once written."""
-    from core.datasets import write_parquet
+                steps=None, overwrite: bool = False, progress: Progress | None = None,
+                variants=None, variant_runs: bool = True) -> StudyOutput:
+    """``run_error_study`` written to ``out``: each run (one per step and variant;
+    Parquet + MCAP, with the KSM reference and the discrepancies),
+    ``error_<mechanism>.parquet`` (one row per step of the paper's QSM) and, with
+    ``variants``, ``variants_<mechanism>.parquet`` (one row per step and variant),
+    with wall times in the manifest and provenance. ``variant_runs`` False writes
+    the runs of the paper's QSM only. ``progress`` is called ``error_study_ticks``
+    times."""
     from core.output import OutputSession
 
-    files = planned_error_files(config, mechanism, steps)
+    files = planned_error_files(config, mechanism, steps, variants, variant_runs)
     t0 = time.perf_counter()
     machine = machine_info()
     study = {"study": "error-study", "config_path": str(config.path),
@@ -585,25 +827,56 @@ def error_study(config: StudyConfig, out: str | os.PathLike, *, mechanism: str |
              "created_utc": _now(), "machine": machine}
     with OutputSession(Path(out), overwrite, study) as session:
         session.claim(files)
-        result = run_error_study(config, mechanism, steps, progress)
+        result = run_error_study(config, mechanism, steps, progress, variants, variant_runs)
         for run in result.runs:
             write_run(session, config, run, "error-study", machine)
             _tick(progress, f"wrote {run.name}")
-        name = f"error_{result.mechanism}.parquet"
-        timings = {"warmup_s": result.warmup_time, "runs": result.timings()}
-        prov = _provenance(config, "error-study", {"mechanism": result.mechanism,
-                                                   "timings": timings, "machine": machine})
-        summary = result.summary_columns()
-        write_parquet(session.stage(name), summary,
-                      config_yaml=yaml.safe_dump(config.resolved, sort_keys=False),
-                      provenance=prov)
-        session.add(name, _entry(config, "error-study", "parquet", None, kind="error",
-                                 mechanism=result.mechanism, step=None,
-                                 steps=result.steps, rows=len(result.runs), timings=timings))
+        if result.paper_runs:
+            _write_error_summary(session, config, result, machine)
+        if result.variant_records is not None:
+            study["variants"] = result.variants
+            _write_variant_summary(session, config, result, machine)
         study["timings"] = {"warmup_s": result.warmup_time,
                             "total_s": time.perf_counter() - t0}
         manifest = session.commit()
         return StudyOutput(manifest, session.entries, result.runs, result)
+
+
+def _write_error_summary(session, config: StudyConfig, result: ErrorStudy, machine: dict) -> None:
+    """Stage ``error_<m>.parquet``: one row per step of the paper's QSM (Fig. 6)."""
+    from core.datasets import write_parquet
+
+    name = f"error_{result.mechanism}.parquet"
+    timings = {"warmup_s": result.warmup_time, "runs": result.timings()}
+    prov = _provenance(config, "error-study", {"mechanism": result.mechanism,
+                                               "timings": timings, "machine": machine})
+    write_parquet(session.stage(name), result.summary_columns(),
+                  config_yaml=yaml.safe_dump(config.resolved, sort_keys=False), provenance=prov)
+    paper = result.paper_runs
+    session.add(name, _entry(config, "error-study", "parquet", None, kind="error",
+                             mechanism=result.mechanism, step=None,
+                             steps=[r.step for r in paper], rows=len(paper), timings=timings))
+
+
+def _write_variant_summary(session, config: StudyConfig, result: ErrorStudy, machine: dict) -> None:
+    """Stage ``variants_<m>.parquet``: one row per (step, variant) of the variant error
+    study; its measured wall times go to the provenance and the manifest only."""
+    from core.datasets import write_parquet
+    from core.variant_study import fitted_orders
+
+    name = f"variants_{result.mechanism}.parquet"
+    timings = {"warmup_s": result.warmup_time, "study_s": result.variant_wall_time,
+               "runs": result.variant_timings()}
+    orders = fitted_orders(result.variant_records)
+    prov = _provenance(config, "error-study", {"mechanism": result.mechanism,
+                                               "variants": result.variants,
+                                               "timings": timings, "machine": machine})
+    write_parquet(session.stage(name), result.variant_columns(),
+                  config_yaml=yaml.safe_dump(config.resolved, sort_keys=False), provenance=prov)
+    session.add(name, _entry(config, "error-study", "parquet", None, kind="variants",
+                             mechanism=result.mechanism, step=None, steps=result.steps,
+                             variants=result.variants, rows=len(result.variant_records),
+                             fitted_orders=orders, timings=timings))
 
 
 # --- check -------------------------------------------------------------------
@@ -623,6 +896,7 @@ class MechanismCheck:
     sweep_th_1: tuple[float, float] | None  # th_1 range visited by the KSM sweep
     events_rho0: list[float]  # rho0 of each located contact event [m]
     problems: list[Exception]
+    diagnostics: object = None  # core.diagnostics.Diagnostics of the exact KSM sweep
 
     @property
     def closure_residual(self) -> tuple[float, float, float]:
@@ -635,8 +909,11 @@ class MechanismCheck:
 
 
 def check_mechanism(config: StudyConfig, name: str) -> MechanismCheck:
-    """Geometry diagnostics and a trial KSM sweep of one mechanism; problems are
-    collected (ConfigError for invalid input, StudyFailed for Newton), not raised."""
+    """Geometry diagnostics, a trial KSM sweep and the design diagnostics
+    (``core.diagnostics.diagnose_design``, which never raises) of one mechanism;
+    problems are collected (ConfigError for invalid input, StudyFailed for Newton),
+    not raised."""
+    from core.diagnostics import diagnose_design
     from core.model.design import I_LP, I_M, I_TH10, I_TH20, I_TH30, I_TH40, I_THPC
     from core.model.qg2011 import (
         four_bar, four_bar_workspace, second_contact_angle, second_contact_distance,
@@ -660,7 +937,8 @@ def check_mechanism(config: StudyConfig, name: str) -> MechanismCheck:
         rest_angles=(float(p[I_TH20]), float(p[I_TH30]), float(p[I_TH40])),
         th_pc=th_pc, th_qc=float(second_contact_angle(th_pc, p)), l_p=float(p[I_LP]),
         l_q=float(second_contact_distance(th_pc, p)), m=float(p[I_M]),
-        sweep_th_1=visited, events_rho0=events, problems=problems)
+        sweep_th_1=visited, events_rho0=events, problems=problems,
+        diagnostics=diagnose_design(p, config.sweep.rho0_grid()))
 
 
 def check_config(config: StudyConfig, mechanisms=None) -> list[MechanismCheck]:

@@ -178,6 +178,73 @@ def test_step_without_qsm_is_a_usage_error(tmp_path):
     assert not any(tmp_path.iterdir())
 
 
+def test_sweep_qsm_variant_event_corrector(tmp_path):
+    """Issue 6's target through the CLI: event + corrector at 0.2 mm (100 steps) on
+    mechanism (a) stays within 1e-6 rad of the exact KSM over the whole sweep."""
+    result = finger("sweep", PAPER, "-m", "a", "--model", "qsm", "--step", "0.2mm",
+                    "--variant", "corrector+event", "-o", tmp_path)
+    assert result.exit_code == 0, result.output
+    name = "qsm_a_0.2mm_event+corrector"
+    assert set(manifest(tmp_path)) == {f"{name}.parquet", f"{name}.mcap"}
+    df = pd.read_parquet(tmp_path / f"{name}.parquet")
+    assert df["err_theta_p"].abs().max() < 1e-6
+    # the two contact events are rows of their own, near the exact KSM's (21.637, 25.663 mm)
+    events = df[df["is_event"]]
+    assert events["contact_state"].tolist() == [1, 2]
+    np.testing.assert_allclose(events["rho0"], [0.021637, 0.025663], atol=1e-6)
+    # independently of the file's own reference columns: the exact KSM on the QSM grid
+    grid = df[~df["is_event"]]
+    cfg = load_config(PAPER)
+    ref = ksm_sweep(cfg.mechanisms["a"].design, grid["rho0"].to_numpy()).grid_only()
+    assert len(grid) == 101 and np.max(np.abs(grid["theta_p"].to_numpy() - ref["theta_p"])) < 1e-6
+    entry = manifest(tmp_path)[f"{name}.parquet"]
+    assert (entry["variant"], entry["model"], entry["kind"]) == ("event+corrector", "qsm-event+corrector", "qsm")
+    assert entry["timings"]["iterations"] == 100 and entry["timings"]["newton_iterations"] > 100
+    from core.datasets import parquet_metadata
+    assert parquet_metadata(tmp_path / f"{name}.parquet")[1]["run"]["variant"] == "event+corrector"
+
+
+def test_config_variant_names_the_qsm_runs(tmp_path):
+    """qsm.variant of the config is the QSM algorithm of a sweep without --variant."""
+    import yaml
+
+    from core import studies
+
+    data = yaml.safe_load(PAPER.read_text())
+    data["qsm"]["variant"] = "heun"
+    path = tmp_path / "heun.yaml"
+    path.write_text(yaml.safe_dump(data))
+    cfg = load_config(path)
+    assert studies.planned_sweep_files(cfg, ["a"], "qsm", [2e-4]) == [
+        "qsm_a_0.2mm_heun.parquet", "qsm_a_0.2mm_heun.mcap"]
+    assert studies.planned_sweep_files(cfg, ["a"], "qsm", [2e-4], variant="paper") == [
+        "qsm_a_0.2mm.parquet", "qsm_a_0.2mm.mcap"]
+    assert studies.planned_sweep_files(cfg, ["a"]) == ["ksm_a.parquet", "ksm_a.mcap"]
+    result = finger("sweep", path, "-m", "a", "--model", "qsm", "--step", "0.2mm", "-o", tmp_path / "out")
+    assert result.exit_code == 0, result.output
+    entry = manifest(tmp_path / "out")["qsm_a_0.2mm_heun.parquet"]
+    assert entry["variant"] == "heun" and entry["rows"] == 101
+
+
+def test_variant_option_checks(tmp_path):
+    result = finger("sweep", PAPER, "--variant", "event", "-o", tmp_path)
+    assert result.exit_code == 2 and "--variant applies to --model qsm only" in result.stderr
+    result = finger("sweep", PAPER, "--model", "qsm", "--variant", "euler", "-o", tmp_path)
+    assert result.exit_code == 2 and "'euler' is not one of" in result.stderr
+    assert result.stderr.count("\n") == 1
+    result = finger("error-study", "--variants", "paper,rk4", "-o", tmp_path)
+    assert result.exit_code == 2 and "rk4" in result.stderr
+    assert not any(tmp_path.iterdir())
+
+
+def test_variant_choices_are_the_registry():
+    from cli.error_study import VariantList
+    from cli.sweep import VariantChoice
+    from core.model.api_variants import VARIANTS
+    assert VariantChoice().choices == VARIANTS
+    assert VariantList().convert("heun+event, paper,event+heun", None, None) == ["event+heun", "paper"]
+
+
 # --- error-study -------------------------------------------------------------
 def test_error_study_defaults_to_the_paper_and_mechanism_a(tmp_path):
     result = finger("error-study", "--steps", "0.2mm,20um", "-o", tmp_path)
@@ -207,6 +274,51 @@ def test_error_study_other_mechanism(tmp_path):
     np.testing.assert_array_equal(df["ksm_theta_p"].to_numpy(), ref["theta_p"])
 
 
+def test_error_study_variants_summary(tmp_path):
+    variants = "paper,event,corrector,heun,event+corrector"
+    result = finger("error-study", "--steps", "0.2mm,20um", "--variants", variants, "-o", tmp_path)
+    assert result.exit_code == 0, result.output
+    from core.datasets import parquet_units, variant_records
+    from core.variant_study import RECORD_UNITS
+
+    names = variants.split(",")
+    files = manifest(tmp_path)
+    stems = [f"qsm_a_{s}" + ("" if v == "paper" else f"_{v}") for s in ("0.2mm", "20um") for v in names]
+    assert set(files) == {f"{n}.{x}" for n in stems for x in ("parquet", "mcap")} | {
+        "error_a.parquet", "variants_a.parquet"}
+    path = tmp_path / "variants_a.parquet"
+    table = pd.read_parquet(path)
+    assert len(table) == 10 and table["variant"].tolist() == names * 2
+    units = parquet_units(path)
+    assert all(units[c] == RECORD_UNITS[c] for c in table.columns if c in RECORD_UNITS)
+    by = {(r.variant, r.step_m): r for r in table.itertuples()}
+    for step in (2e-4, 2e-5):
+        assert by[("event+corrector", step)].max_error_theta_p_rad < by[("paper", step)].max_error_theta_p_rad
+        assert by[("corrector", step)].max_error_theta_p_rad < by[("paper", step)].max_error_theta_p_rad
+        # each run's own dataset holds the same error as the summary, row for row
+        run = pd.read_parquet(tmp_path / f"qsm_a_{'0.2mm' if step == 2e-4 else '20um'}_event+corrector.parquet")
+        assert run[~run["is_event"]]["err_theta_p"].abs().max() == by[("event+corrector", step)].max_error_theta_p_rad
+    assert by[("event+corrector", 2e-4)].max_error_theta_p_rad < 1e-6
+    assert by[("event", 2e-4)].events == 2 and by[("paper", 2e-4)].events == 0
+    # fitted orders, recomputed from the table: the paper's QSM first order, the corrector's about 2
+    orders = {}
+    for v in names:
+        e = np.array([by[(v, s)].max_error_theta_p_rad for s in (2e-4, 2e-5)])
+        orders[v] = float(np.log10(e[0] / e[1])) if (e > 1e-8).all() else None
+        got = by[(v, 2e-4)].fitted_order_theta_p
+        assert (np.isnan(got) if orders[v] is None else got == pytest.approx(orders[v], rel=1e-9)), v
+    assert 0.5 < orders["paper"] < 1.2 and orders["corrector"] > 1.5 and orders["event+corrector"] is None
+    listed = files["variants_a.parquet"]["fitted_orders"]
+    assert listed.keys() == orders.keys() and listed["event+corrector"] is None
+    assert all(listed[v] == pytest.approx(orders[v], rel=1e-9) for v in orders if orders[v] is not None)
+    # the measured wall times are provenance (timings.runs), merged back by variant_records
+    records = variant_records(path)
+    assert all(r["wall_time_s"] > 0 and r["repeats"] >= 3 for r in records)
+    assert [r["cost_ratio_to_paper"] for r in records if r["variant"] == "paper"] == [1.0, 1.0]
+    assert "event+corrector" in result.stdout and "n/a" in result.stdout
+    assert f"{orders['corrector']:.2f}" in result.stdout
+
+
 # --- check -------------------------------------------------------------------
 def test_check_prints_the_diagnostics():
     result = finger("check", PAPER, "-m", "a")
@@ -223,6 +335,41 @@ def test_check_prints_the_diagnostics():
     assert result.stdout.rstrip().endswith("ok: all 1 mechanism(s) can run")
 
 
+def test_check_prints_the_closing_class_of_each_mechanism():
+    result = finger("check", PAPER)
+    assert result.exit_code == 0, result.output
+    blocks = {b.split(":", 1)[0]: b for b in result.stdout.split("\nmechanism ")[1:]}
+    want = {"a": "sequential", "b": "sequential", "c": "coupled", "d": "simultaneous"}
+    cfg = load_config(PAPER)
+    for name, kind in want.items():
+        assert f"closing sequence: {kind} (th_q changes by" in blocks[name], name
+        assert "no contact lost" in blocks[name] and "inside (margin" in blocks[name]
+        # the th_q change quoted is measured on the exact KSM up to the first contact
+        s = ksm_sweep(cfg.mechanisms[name].design, cfg.sweep.rho0_grid())
+        first = int(np.flatnonzero(s["contact_state"] >= 1)[0])
+        assert f"th_q changes by {s['theta_q'][first] - s['theta_q'][0]:.6g} rad" in blocks[name]
+
+
+def test_ksm_datasets_carry_their_diagnostics(swept):
+    """finger.diagnostics in the Parquet schema, the MCAP metadata and the manifest entry,
+    each equal to core.diagnostics.diagnose of the model's sweep."""
+    from core.datasets import parquet_diagnostics, read_mcap
+    from core.diagnostics import diagnose
+
+    out, _ = swept
+    cfg = load_config(PAPER)
+    files = manifest(out)
+    for name in ("a", "d"):
+        design = cfg.mechanisms[name].design
+        want = diagnose(ksm_sweep(design, cfg.sweep.rho0_grid()), design).as_dict()
+        assert parquet_diagnostics(out / f"ksm_{name}.parquet") == want
+        assert files[f"ksm_{name}.parquet"]["diagnostics"] == want
+        assert files[f"ksm_{name}.mcap"]["diagnostics"] == want
+        meta = read_mcap(out / f"ksm_{name}.mcap")["metadata"]["finger"]
+        assert json.loads(meta["diagnostics"]) == want
+    assert parquet_diagnostics(out / "ksm_d.parquet")["closing_class"] == "simultaneous"
+
+
 def test_check_quiet_prints_nothing():
     result = finger("-q", "check", PAPER)
     assert result.exit_code == 0 and result.stdout == ""
@@ -233,6 +380,12 @@ def test_command_choices_match_the_library_registries():
     from core import studies
     assert sweep.MODEL_CHOICES == tuple(studies.MODELS)
     assert sweep.SWITCHING_CHOICES == tuple(studies.SWITCHING)
+
+
+def test_sweep_help_lists_the_variants():
+    from core.model.api_variants import VARIANTS
+    result = finger("sweep", "--help")
+    assert "[" + "|".join(VARIANTS) + "]" in " ".join(result.stdout.split())
 
 
 def test_bare_finger_shows_the_help():

@@ -71,6 +71,22 @@ def test_paper_sweep_qsm_and_drawing(paper):
     assert paper.drawing.n == pytest.approx(0.030)
 
 
+def test_qsm_variant_and_report_variants(paper, tmp_path):
+    # the paper's algorithm is the default; configs/paper.yaml asks the report for five variants
+    assert paper.qsm_variant == "paper"
+    assert paper.report_variants == ("paper", "event", "corrector", "heun", "event+corrector")
+    data = paper_data()
+    data["qsm"]["variant"] = "Corrector + Event"  # any order and case: the registry's key
+    del data["report"]
+    cfg = load_config(write(tmp_path, data))
+    assert cfg.qsm_variant == "event+corrector" and cfg.report_variants == ()
+    assert cfg.resolved["qsm"]["variant"] == "event+corrector"
+    assert cfg.resolved["report"] == {"variants": []}
+    again = tmp_path / "resolved.yaml"
+    again.write_text(yaml.safe_dump(cfg.resolved, sort_keys=False))
+    assert load_config(again).qsm_variant == "event+corrector"
+
+
 def test_paper_provenance(paper):
     raw = PAPER.read_bytes()
     assert paper.sha256 == hashlib.sha256(raw).hexdigest()
@@ -88,6 +104,7 @@ def test_resolved_dumps_and_reloads_to_the_same_values(paper, tmp_path):
     assert reloaded.finger == paper.finger
     assert reloaded.mechanisms == paper.mechanisms
     assert (reloaded.sweep, reloaded.qsm_steps) == (paper.sweep, paper.qsm_steps)
+    assert (reloaded.qsm_variant, reloaded.report_variants) == (paper.qsm_variant, paper.report_variants)
     assert reloaded.resolved == paper.resolved
 
 
@@ -192,6 +209,24 @@ BAD = {
                               "must be a mapping"),
     "description not text": (setting("mechanisms.a.description", 3), "mechanisms.a.description",
                              "3", "must be a string"),
+    "unknown qsm key": (setting("qsm.variants", ["event"]), "qsm.variants", "['event']",
+                        "allowed here: steps, variant"),
+    "unknown variant": (setting("qsm.variant", "euler"), "qsm.variant", "'euler'",
+                        "unknown QSM variant; known: paper, event, corrector, heun, event+corrector"),
+    "variant part twice": (setting("qsm.variant", "event+event"), "qsm.variant", "'event+event'",
+                           "unknown QSM variant"),
+    "variant not text": (setting("qsm.variant", 3), "qsm.variant", "3",
+                         "expected the name of a QSM variant"),
+    "report not a mapping": (setting("report", ["event"]), "report", "['event']",
+                             "must be a mapping with keys: variants"),
+    "unknown report key": (setting("report.figures", []), "report.figures", "[]",
+                           "allowed here: variants"),
+    "report variants not a list": (setting("report.variants", "event"), "report.variants", "'event'",
+                                   "expected a list of QSM variant names"),
+    "unknown report variant": (setting("report.variants", ["paper", "event+rk4"]), "report.variants[1]",
+                               "'event+rk4'", "unknown QSM variant"),
+    "report variant twice": (setting("report.variants", ["event+corrector", "corrector+event"]),
+                             "report.variants[1]", "'corrector+event'", "'event+corrector' is listed twice"),
 }
 
 

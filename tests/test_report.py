@@ -61,12 +61,15 @@ class _Refs(HTMLParser):
 def test_report_files_exist_and_are_not_empty(built):
     folder = built["page"].parent
     assert built["page"] == built["out"] / "report" / "index.html"
-    for stem in build.FIGURES:
+    stems = build.page_figures(load_config(built["config"]), built["out"])
+    # the paper's config asks for the QSM variants (report.variants); no design map here
+    assert set(stems) == set(build.FIGURES) | set(build.VARIANT_FIGURES)
+    for stem in stems:
         for ext, magic in (("png", b"\x89PNG"), ("svg", b"<?xml")):
             data = (folder / f"{stem}.{ext}").read_bytes()
             assert data.startswith(magic) and len(data) > 5000, (stem, ext)
     pdf = (folder / "figures.pdf").read_bytes()
-    assert pdf.startswith(b"%PDF") and len(re.findall(rb"/Type\s*/Page\b", pdf)) == len(build.FIGURES)
+    assert pdf.startswith(b"%PDF") and len(re.findall(rb"/Type\s*/Page\b", pdf)) == len(stems)
     from PIL import Image
     with Image.open(folder / "grasp.gif") as gif:
         assert gif.n_frames >= 30
@@ -76,7 +79,7 @@ def test_report_files_exist_and_are_not_empty(built):
 def test_html_references_only_files_that_exist(built):
     parser = _Refs()
     parser.feed(built["html"])
-    assert len(parser.refs) >= 2 * len(build.FIGURES) + 3
+    assert len(parser.refs) >= 2 * (len(build.FIGURES) + len(build.VARIANT_FIGURES)) + 3
     for ref in parser.refs:
         assert "://" not in ref and not ref.startswith("/"), ref  # offline, relative
         assert (built["page"].parent / ref).is_file(), ref
@@ -150,7 +153,9 @@ def test_event_and_timing_tables_equal_the_datasets(built):
                                 (df["f_nq"][i], ".4f"), (df["tau_rho"][i], ".4f")):
                 assert tables.fmt(value, spec) in cells, (name, i, value)
     for e in read_manifest(built["out"])["files"]:
-        if e["file"].endswith(".parquet") and e.get("kind") in ("ksm", "qsm"):
+        # the timing table holds the KSM and the paper's QSM; the variants have their own table
+        if (e["file"].endswith(".parquet") and e.get("kind") in ("ksm", "qsm")
+                and e.get("variant", "paper") == "paper"):
             assert f"{e['timings']['wall_s'] * 1e3:.2f} ms" in cells, e["file"]
 
 
@@ -192,7 +197,8 @@ def test_cli_report_reuses_the_studies(built):
     assert built["html"].count("<td>reused</td>") == 0  # the first build computed everything
     page = (built["out"] / "report" / "index.html").read_text(encoding="utf-8")
     assert page.count("<td>reused</td>") == len([f for f in before if f.endswith(".parquet")])
-    assert build.planned_steps(load_config(built["config"]), built["out"]) == len(build.REPORT_STAGES)
+    cfg = load_config(built["config"])
+    assert build.planned_steps(cfg, built["out"]) == len(build.report_stages(cfg, built["out"]))
 
 
 def test_another_config_does_not_overwrite_without_permission(built, tmp_path):
@@ -213,6 +219,112 @@ def test_cli_report_bad_config_is_one_line_exit_2(tmp_path):
     assert result.exit_code == 2
     assert "bad.yaml" in result.output and "Traceback" not in result.output
     assert not (tmp_path / "out" / "report").exists()
+
+
+# --- beyond the paper: QSM variants, design diagnostics, design map --------------
+def _cells(html: str) -> set:
+    return set(re.findall(r"<td>([^<]*)</td>", html))
+
+
+def test_variant_section_quotes_the_variant_summary(built):
+    """The two variant figures exist, and every number of the sentence and the table
+    equals variants_a.parquet (its columns, and its measured times in the provenance)."""
+    from core.datasets import parquet_units, variant_records
+    from core.report import variant_figures
+
+    folder, facts, html = built["page"].parent, built["facts"], built["html"]
+    assert '<img src="variants_step.png"' in html and '<img src="variants_time.png"' in html
+    path = built["out"] / "variants_a.parquet"
+    # the report keeps the variants' summary; their own runs are finger error-study's
+    assert not list(built["out"].glob("qsm_a_*_event*")) and (built["out"] / "qsm_a_0.2mm.parquet").is_file()
+    table = pd.read_parquet(path)
+    assert sorted(set(table["variant"])) == sorted(["paper", "event", "corrector", "heun", "event+corrector"])
+    assert parquet_units(path)["max_error_theta_p_rad"] == "rad"
+    records = variant_records(path)
+    at = {(r["variant"], r["step_m"]): r for r in records}
+    ec, paper = at[("event+corrector", 2e-4)], at[("paper", 2e-4)]
+    assert facts["variants.target.max_error"]["text"] == f"{ec['max_error_theta_p_rad']:.2e} rad"
+    assert facts["variants.target.paper_max_error"]["text"] == f"{paper['max_error_theta_p_rad']:.2e} rad"
+    assert facts["variants.target.cost_ratio"]["text"] == f"{ec['cost_ratio_to_paper']:.2f}"
+    ratio = ec["time_per_step_s"] / paper["time_per_step_s"]
+    assert ec["cost_ratio_to_paper"] == pytest.approx(ratio, rel=1e-12)
+    # issue 6's target at 0.2 mm (100 steps): below 1e-6 rad over the whole sweep
+    assert ec["max_error_theta_p_rad"] < 1e-6 < paper["max_error_theta_p_rad"]
+    cells = _cells(html)
+    for r in records:
+        assert tables.fmt(r["max_error_theta_p_rad"], ".3e") in cells
+        assert tables.fmt(r["wall_time_s"] * 1e3, ".3f") in cells
+    # the fitted order of each variant: quoted, in the table column, and in the figure's legend
+    for variant, rows in table.groupby("variant"):
+        x, y = np.log(rows["step_m"].to_numpy()), rows["max_error_theta_p_rad"].to_numpy()
+        keep = y > 1e-8
+        order = np.polyfit(x[keep], np.log(y[keep]), 1)[0] if keep.sum() >= 2 else None
+        text = "n/a" if order is None else f"{order:.2f}"
+        assert facts[f"variants.{variant}.order"]["text"] == text
+        assert tables.fmt(rows["fitted_order_theta_p"].iloc[0], ".2f") == text
+    fig = variant_figures.plot_error_vs_step(records)
+    labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    assert f"paper (order {facts['variants.paper.order']['text']})" in labels
+    figures.close(fig)
+
+
+def test_diagnostics_table_equals_the_datasets(built):
+    """ksm_<m>.parquet stores its diagnostics (finger.diagnostics), equal to diagnose() of
+    its rows; the page's table quotes them; the paper's classes: a, b sequential, c coupled,
+    d simultaneous, nothing ejected."""
+    from core.datasets import parquet_diagnostics
+    from core.diagnostics import diagnose
+
+    cfg = load_config(built["config"])
+    files = {e["file"]: e for e in read_manifest(built["out"])["files"]}
+    cells = _cells(built["html"])
+    classes = {}
+    for name in "abcd":
+        path = built["out"] / f"ksm_{name}.parquet"
+        stored = parquet_diagnostics(path)
+        p = cfg.mechanisms[name].design.as_vector()
+        assert stored == diagnose(build.as_sweep(pd.read_parquet(path), p), p).as_dict()
+        assert files[f"ksm_{name}.parquet"]["diagnostics"] == stored
+        classes[name] = stored["closing_class"]
+        assert not stored["ejected"] and not stored["workspace_exit"]
+        assert tables.fmt(stored["theta_q_change_before_first_contact_rad"], ".3e") in cells
+        assert tables.fmt(stored["grasp_actuator_force_N"], ".4f") in cells
+        assert f"{tables.fmt(stored['min_margin_p_N'], '.3e')} at " \
+               f"{tables.fmt(stored['min_margin_p_rho0_m'] * 1e3, '.3f')}" in cells
+    assert classes == {"a": "sequential", "b": "sequential", "c": "coupled", "d": "simultaneous"}
+    assert "<h2>Design map</h2>" not in built["html"]  # no map in this folder: no section
+
+
+def test_design_map_section_appears_when_a_map_was_written(built, tmp_path):
+    """A small map (3 x 2 designs, --serial) written into a copy of the folder first: the
+    rebuilt report reuses the studies and adds the heatmaps with the map's computed facts."""
+    import shutil
+
+    from cli.main import main
+
+    out = tmp_path / "out"
+    shutil.copytree(built["out"], out, ignore=shutil.ignore_patterns("report"))
+    result = CliRunner().invoke(main, ["-q", "design-map", str(built["config"]), "-m", "a",
+                                       "--vary", "k_p=0:4 N*mm/rad:3", "--vary", "k_1=1:2 N*mm/rad:2",
+                                       "--serial", "--no-figure", "-o", str(out)])
+    assert result.exit_code == 0, result.output
+    cfg = load_config(built["config"])
+    assert "design_map" in build.page_figures(cfg, out)
+    page = build.build_report(built["config"], out)
+    html = page.read_text(encoding="utf-8")
+    facts = json.loads((page.parent / "facts.json").read_text(encoding="utf-8"))
+    assert "<h2>Design map</h2>" in html and (page.parent / "design_map.png").stat().st_size > 5000
+    parts = pd.concat([pd.read_parquet(p) for p in sorted((out / "design_map").glob("part-*.parquet"))])
+    assert facts["map.designs"]["text"] == "6" == facts["map.expected"]["text"]
+    counts = parts["closing_class"].value_counts().to_dict()
+    for c in ("sequential", "coupled", "simultaneous"):
+        assert facts[f"map.class.{c}"]["value"] == counts.get(c, 0)
+        assert facts[f"map.class.{c}"]["text"] in html
+    assert counts.get("sequential", 0) > 0 and counts.get("simultaneous", 0) > 0  # k_p = 0 vs 4 N*mm/rad
+    grasp = -(parts["grasp_f_np_N"] + parts["grasp_f_nq_N"])
+    assert facts["map.grasp_max"]["text"] == f"{grasp.max():.3f} N"
+    assert facts["map.first_min"]["text"] == f"{parts['first_contact_rho0_m'].min() * 1e3:.3f} mm"
+    assert "<td>reused</td>" in html and "computed now" not in html  # the studies were not rerun
 
 
 # --- figures -------------------------------------------------------------------

@@ -449,17 +449,29 @@ def fill_springs(p, state, ws):
     anchor[1, 0], anchor[1, 1] = p[I_XQC], p[I_YQC]
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def fill_kinematics(th_p, th_1, p, l_q, ws):
     """Fill the kinematic arrays of ``ws`` at psi = (th_p, th_1) [rad].
 
     Returns False (and fills nothing) when th_1 is outside the four-bar
     workspace, where Eq. (12) has no solution.
     """
+    # Inlined, passing only the 11 kinematic arrays on: a compiled call taking
+    # the whole 21-array workspace costs ~0.1 us in reference counting alone.
+    return _fill_kinematics(th_p, th_1, p, l_q, ws[0], ws[1], ws[2], ws[3], ws[4], ws[5],
+                            ws[6], ws[7], ws[8], ws[9], ws[10])
+
+
+@njit(cache=True, _nrt=False)
+def _fill_kinematics(th_p, th_1, p, l_q, lam, G, dG, rho, H, dH, x, J, dJ, frame, dframe):
+    """``fill_kinematics`` on the workspace's kinematic arrays (W_LAM .. W_DFRAME).
+
+    Compiled without reference counting (see ``statics.hot_kernel``): it
+    allocates nothing and returns no array.
+    """
     lo, hi = four_bar_workspace(p)
     if not (lo < th_1 < hi):
         return False
-    lam, G, dG, rho, H, dH, x, J, dJ, frame, dframe = ws[0], ws[1], ws[2], ws[3], ws[4], ws[5], ws[6], ws[7], ws[8], ws[9], ws[10]
     th_2, th_3, th_4 = four_bar(th_1, p)
     lam[0], lam[1], lam[2] = th_2, th_3, th_4
     g = four_bar_jacobian(th_1, th_2, th_3, p)

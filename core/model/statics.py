@@ -9,6 +9,11 @@ S is the gradient of the total potential energy V (``potential_energy``).
 Everything finger-specific comes from the workspace filled by
 ``mechanism.fill_kinematics`` / ``fill_springs``. Units: torques and S [N*m],
 forces [N], V [J], angles [rad], lengths [m].
+
+Speed: the kernels write into the workspace and allocate nothing; the small
+ones on the hot path are ``inline='always'`` and the loops pass ``borrowed``
+workspaces, because a compiled call taking the 21-array workspace costs more
+in reference counting than these kernels' arithmetic.
 """
 from __future__ import annotations
 
@@ -55,6 +60,16 @@ def borrowed(typingctx, arrays):
             return context.make_tuple(builder, arrays, views)
         return arrays(arrays), codegen
     return None
+
+
+#: Decorator of the hot loops (Newton, continuation, sweeps): numba-compiled and
+#: cached like the rest, but without numba's reference counting (NRT), which
+#: otherwise costs ~0.4 us per point in calls of NRT_incref/NRT_decref. Such a
+#: kernel (1) allocates nothing -- numba refuses to compile an allocation
+#: without NRT, which keeps the hot path allocation-free -- (2) returns no
+#: array, and (3) ``borrowed``s its array arguments first, so that the
+#: reference-counted functions it calls see unreferenced views.
+hot_kernel = njit(cache=True, _nrt=False)
 
 
 @njit(cache=True, inline='always')

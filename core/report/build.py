@@ -7,8 +7,10 @@ a manifest by the dataset layer) -> this module reads the Parquet files back
 ``gather`` is the one place that obtains data. It reuses every run whose
 manifest entry in ``DIR`` has the config's SHA-256 and whose file is intact
 (same size and SHA-256), runs the missing studies (``sweep_study`` for the KSM
-of every mechanism, ``error_study`` for Fig. 6), and then always reads the
-Parquet files, so the page quotes exactly what the datasets hold.
+of every mechanism, ``error_study`` for Fig. 6, with the QSM variants of the
+config's ``report.variants`` if it lists any), and then always reads the
+Parquet files, so the page quotes exactly what the datasets hold. A design
+map found in ``DIR/design_map/`` (``finger design-map``) adds its heatmaps.
 
 The page, its figures (PNG + SVG), ``figures.pdf``, ``grasp.gif`` and
 ``facts.json`` (every number the text quotes, with its value and source) are
@@ -35,7 +37,7 @@ from core.model.design import I_THPC
 Progress = Callable[[str], None]
 REPORT_DIR = "report"
 FIGURE_DPI = 110
-#: Figures of the page: stem -> title (in page order; each has a .png and a .svg).
+#: Figures of every page: stem -> title (in page order; each has a .png and a .svg).
 FIGURES = {
     "fig4": "Fig. 4",
     "fig5": "Fig. 5",
@@ -43,6 +45,13 @@ FIGURES = {
     "finger": "The finger drawn",
     "margins": "Ejection margins",
 }
+#: Figures of the QSM variants, when the config's ``report.variants`` lists any.
+VARIANT_FIGURES = {
+    "variants_step": "QSM variants: error against step",
+    "variants_time": "QSM variants: error against wall time",
+}
+#: Figure of a design map, when ``DIR/design_map/`` holds one.
+DESIGN_MAP_FIGURES = {"design_map": "Design map"}
 #: What the paper says about each of its mechanisms of Fig. 5 (Sect. 3.3.2).
 PAPER_SAYS = {
     "a": "closes one phalanx at a time; the configuration is set at (θpc, θqc)",
@@ -50,7 +59,8 @@ PAPER_SAYS = {
     "c": "close to (a), but the first section is not exactly horizontal (slight coupling)",
     "d": "both phalanges close together: the second phalanx may touch first or poke the object",
 }
-#: Report stages after the data are gathered (for a progress bar's total).
+#: Report stages after the data are gathered (for a progress bar's total), without the
+#: optional figures (``report_stages`` adds them).
 REPORT_STAGES = ("read datasets", "checks", *FIGURES, "grasp.gif", "figures.pdf", "index.html")
 
 
@@ -74,6 +84,10 @@ class ReportData:
     diagnostics: dict = field(default_factory=dict)
     units_check: dict = field(default_factory=dict)
     layout_rho_deviation: float = math.nan
+    stored_diagnostics: dict = field(default_factory=dict)  # mechanism -> finger.diagnostics of ksm_<m>
+    variant_records: list | None = None  # core.datasets.variant_records of variants_<m>.parquet
+    variant_provenance: dict = field(default_factory=dict)
+    design_map: object = None  # core.report.design_map_figures.MapData, if DIR holds a map
 
 
 # --------------------------------------------------------------------------
@@ -85,12 +99,52 @@ def figure_mechanism(config: StudyConfig) -> str:
     return DEFAULT_ERROR_MECHANISM if DEFAULT_ERROR_MECHANISM in config.mechanisms else next(iter(config.mechanisms))
 
 
+def report_variants(config: StudyConfig) -> list[str] | None:
+    """The QSM variants the report compares: the config's ``report.variants``, the
+    paper's first (Fig. 6 needs it); None when the config lists none."""
+    if not config.report_variants:
+        return None
+    from core.studies import PAPER_VARIANT
+    return [PAPER_VARIANT, *(v for v in config.report_variants if v != PAPER_VARIANT)]
+
+
 def needed_files(config: StudyConfig) -> tuple[list[str], list[str]]:
-    """Parquet files the report reads: (KSM of every mechanism, error study of Fig. 6)."""
+    """Parquet files the report needs: (KSM of every mechanism, error study of Fig. 6
+    with the variants' runs and summary if the config asks for variants)."""
     from core.studies import planned_error_files, planned_sweep_files
     ksm = [f for f in planned_sweep_files(config) if f.endswith(".parquet")]
-    err = [f for f in planned_error_files(config, figure_mechanism(config)) if f.endswith(".parquet")]
+    err = [f for f in planned_error_files(config, figure_mechanism(config),
+                                          variants=report_variants(config), variant_runs=False)
+           if f.endswith(".parquet")]
     return ksm, err
+
+
+def has_design_map(out_dir: Path) -> bool:
+    """Whether ``out_dir`` holds a design map: parts under ``design_map/`` listed in
+    its manifest with kind design_map (``finger design-map``)."""
+    from core.design_map import PART_GLOB, SUBDIR
+    from core.output import read_manifest
+
+    out_dir = Path(out_dir)
+    if not any((out_dir / SUBDIR).glob(PART_GLOB)) or not (out_dir / "manifest.json").is_file():
+        return False
+    return any(e.get("kind") == "design_map" for e in read_manifest(out_dir)["files"])
+
+
+def page_figures(config: StudyConfig, out_dir: Path) -> dict[str, str]:
+    """Every figure the page of ``config`` built in ``out_dir`` has: stem -> title."""
+    figures = dict(FIGURES)
+    if config.report_variants:
+        figures.update(VARIANT_FIGURES)
+    if has_design_map(out_dir):
+        figures.update(DESIGN_MAP_FIGURES)
+    return figures
+
+
+def report_stages(config: StudyConfig, out_dir: Path) -> tuple[str, ...]:
+    """The progress labels after the data are gathered, optional figures included."""
+    return ("read datasets", "checks", *page_figures(config, out_dir), "grasp.gif",
+            "figures.pdf", "index.html")
 
 
 def reusable_files(config: StudyConfig, out_dir: Path) -> dict[str, dict]:
@@ -110,12 +164,15 @@ def reusable_files(config: StudyConfig, out_dir: Path) -> dict[str, dict]:
 
 def planned_steps(config: StudyConfig, out_dir: Path) -> int:
     """How many times ``build_report`` will call ``progress`` (for a bar's total)."""
+    from core.studies import error_study_ticks
+
     ksm, err = needed_files(config)
     fresh = reusable_files(config, Path(out_dir))
     n = 2 * sum(f not in fresh for f in ksm)
     if any(f not in fresh for f in err):
-        n += 2 * len(config.qsm_steps)
-    return n + len(REPORT_STAGES)
+        n += error_study_ticks(config, figure_mechanism(config), variants=report_variants(config),
+                               variant_runs=False)
+    return n + len(report_stages(config, Path(out_dir)))
 
 
 def gather(config: StudyConfig, out_dir: Path, *, overwrite: bool = False,
@@ -133,7 +190,10 @@ def gather(config: StudyConfig, out_dir: Path, *, overwrite: bool = False,
         studies.sweep_study(config, out_dir, mechanisms=missing, model="ksm", exact=True,
                             overwrite=overwrite, progress=progress)
     if any(f not in fresh for f in err_files):
-        studies.error_study(config, out_dir, mechanism=name, overwrite=overwrite, progress=progress)
+        # The page needs the variants' summary only: their per-run datasets (as large as
+        # the paper's, 10^5 rows at 0.2 um) are `finger error-study --variants`'s.
+        studies.error_study(config, out_dir, mechanism=name, overwrite=overwrite, progress=progress,
+                            variants=report_variants(config), variant_runs=False)
     data = read_data(config, out_dir, ksm_files, err_files, reused=set(fresh))
     _tick(progress, "read datasets")
     return data
@@ -143,8 +203,9 @@ def read_data(config: StudyConfig, out_dir: Path, ksm_files, err_files, reused=(
     """Read the Parquet files named (they exist, made from ``config``) into ``ReportData``."""
     import pandas as pd
 
-    from core.datasets import parquet_metadata
+    from core.datasets import parquet_diagnostics, parquet_metadata, variant_records
     from core.output import read_manifest
+    from core.studies import PAPER_VARIANT
 
     entries = {e["file"]: e for e in read_manifest(out_dir)["files"]}
     for f in [*ksm_files, *err_files]:
@@ -152,18 +213,24 @@ def read_data(config: StudyConfig, out_dir: Path, ksm_files, err_files, reused=(
             raise RuntimeError(f"{out_dir / f}: not made from {config.path} after the study ran")
     name = figure_mechanism(config)
     ksm = {m: pd.read_parquet(out_dir / f) for m, f in zip(config.mechanisms, ksm_files)}
+    stored = {m: parquet_diagnostics(out_dir / f) for m, f in zip(config.mechanisms, ksm_files)}
     qsm, timings = {}, {"ksm": {}, "qsm": {}}
     for m, f in zip(config.mechanisms, ksm_files):
         t = entries[f]["timings"]
         timings["ksm"][m] = {"wall_s": t["wall_s"], "iterations": t["iterations"], "rows": entries[f]["rows"]}
     summary_file = next(f for f in err_files if f.startswith("error_"))
+    variant_file = next((f for f in err_files if f.startswith("variants_")), None)
     for f in err_files:
-        if f == summary_file:
-            continue
         e = entries[f]
+        if e.get("kind") != "qsm" or e.get("variant", PAPER_VARIANT) != PAPER_VARIANT:
+            continue  # summaries, and the variants' runs (their summary is variant_file)
         qsm[e["step"]] = pd.read_parquet(out_dir / f)
         timings["qsm"][e["step"]] = {"points": e["rows"], **e["timings"]}
     _, provenance = parquet_metadata(out_dir / summary_file)
+    records, variant_prov = None, {}
+    if variant_file is not None:
+        records = variant_records(out_dir / variant_file)
+        _, variant_prov = parquet_metadata(out_dir / variant_file)
     used = [{**entries[f], "reused": f in reused} for f in [*ksm_files, *err_files]]
     return ReportData(
         config=config, out_dir=out_dir,
@@ -172,7 +239,23 @@ def read_data(config: StudyConfig, out_dir: Path, ksm_files, err_files, reused=(
         error_summary=pd.read_parquet(out_dir / summary_file), timings=timings,
         machine=provenance.get("machine", {}), files=used,
         distal_length=config.mechanisms[name].drawing.n,
+        stored_diagnostics={m: d for m, d in stored.items() if d is not None},
+        variant_records=records, variant_provenance=variant_prov,
+        design_map=read_design_map(out_dir),
     )
+
+
+def read_design_map(out_dir: Path):
+    """The design map of ``out_dir`` (``design_map_figures.MapData``), or None if it has none."""
+    if not has_design_map(out_dir):
+        return None
+    from core.report import design_map_figures
+    try:
+        return design_map_figures.load(out_dir)
+    except (OSError, ValueError, KeyError) as exc:  # a broken map must not stop the paper's report
+        import logging
+        logging.getLogger(__name__).warning("design map in %s not shown: %s", out_dir, exc)
+        return None
 
 
 def as_sweep(df, p: np.ndarray):
@@ -266,6 +349,13 @@ def make_figures(data: ReportData, folder: Path, progress: Progress | None = Non
                                                  limits=limits),
         "margins": lambda: F.plot_margins(data.ksm, tolerance=EJECTION_TOL_N),
     }
+    if data.variant_records is not None:
+        from core.report import variant_figures as V
+        makers["variants_step"] = lambda: V.plot_error_vs_step(data.variant_records)
+        makers["variants_time"] = lambda: V.plot_error_vs_wall_time(data.variant_records)
+    if data.design_map is not None:
+        from core.report import design_map_figures as D
+        makers["design_map"] = lambda: D.plot_design_map(data.design_map)
     written = {}
     pdf_tmp = folder / "figures.pdf"
     with PdfPages(pdf_tmp, metadata={"Title": "finger report figures", "CreationDate": None}) as pdf:
@@ -424,6 +514,65 @@ def margins_text(data, facts) -> str:
             f"margin_p and margin_q columns: {state}.")
 
 
+def variants_text(facts, data) -> str:
+    """What the variant study shows, in computed numbers (``tables.variant_facts``)."""
+    from core.variant_study import fitted_orders
+
+    f = facts
+    orders = ", ".join(f"{_e(v)} {f[f'variants.{v}.order']}" for v in fitted_orders(data.variant_records))
+    parts = [f"The {f['variants.count']} QSM variants of the config's <code>report.variants</code> run at every "
+             f"step of <code>qsm.steps</code>, down to {f['variants.finest_step']} ({f['variants.finest_steps']} steps), "
+             f"on mechanism ({_e(data.figure_mechanism)}), each against the exact KSM at its points "
+             f"(<code>variants_{_e(data.figure_mechanism)}.parquet</code>); the whole variant study took "
+             f"{f['variants.study_s']}, so no step is left out (the report keeps the summary; each variant's run, "
+             f"point by point, is written by <code>finger error-study --variants</code>). Fitted orders of "
+             f"the largest th_p error: {orders}. "]
+    if _has(f, "variants.target.max_error"):
+        parts.append(
+            f"With <b>event + corrector</b> at Δρ0 = {f['variants.target.step']} ({f['variants.target.steps']} steps) "
+            f"the th_p error stays below {f['variants.target.max_error']} over the whole sweep (the paper's QSM: "
+            f"{f['variants.target.paper_max_error']}; at the end {f['variants.target.end_error']}), at "
+            f"{f['variants.target.cost_ratio']} times the paper-QSM cost per step ({f['variants.target.wall']} "
+            f"against {f['variants.target.paper_wall']} per run): the target of below 1e-6 rad at most 3 times "
+            f"the cost is {f['variants.target.met']}. ")
+    parts.append("event locates a contact inside the step and splits the step there, so no penetration enters; "
+                 "corrector adds one Newton iteration on S = 0 per step (K_M at the prediction), so errors stop "
+                 "accumulating; heun replaces the Euler predictor by a second-order one and keeps the paper's "
+                 "end-of-step contact test.")
+    return "".join(parts)
+
+
+def variant_step_caption() -> str:
+    return ("Largest |θp(QSM) − θp(KSM)| over the sweep [rad] against the step Δρ0 [mm], log-log, one line "
+            "per variant with its fitted order in the legend. The dashed line is the exact KSM reference's own "
+            "error on each grid (measured: 3 more Newton iterations at each row), the dotted line the 1e-8 rad "
+            "floor below which errors are left out of the fits. Exact zeros are drawn at 1e-16 rad.")
+
+
+def variant_time_caption() -> str:
+    return ("The same errors against the measured wall time of one run [s] (the compiled stepping loop, "
+            "median of at least 3 timed runs, warm): each point is one step size; a variant to the lower left of another "
+            "buys its accuracy more cheaply.")
+
+
+def design_map_text(facts, data) -> str:
+    """What the design map shows (``tables.design_map_facts``)."""
+    f, m = facts, data.design_map
+    axes = " × ".join(f"{_e(a.name)} from {f[f'map.axis{k}.from']} to {f[f'map.axis{k}.to']} "
+                      f"({f[f'map.axis{k}.n']} values{', log' if a.spacing == 'log' else ''})"
+                      for k, a in enumerate(m.axes))
+    shown = "" if len(m.axes) <= 2 else " The heatmaps show the first two quantities at the first value of the others."
+    return (f"The design map in <code>{_e(data.out_dir)}/design_map/</code> (<code>finger design-map</code>): "
+            f"{f['map.designs']} of {f['map.expected']} designs around mechanism ({_e(m.mechanism)}), {axes}; "
+            f"each design runs the exact KSM over ρ0 up to {m.rho0_stop * 1e3:g} mm. Closing sequence: "
+            f"{f['map.class.sequential']} sequential, {f['map.class.coupled']} coupled, "
+            f"{f['map.class.simultaneous']} simultaneous, {f['map.failed']} failed; the second phalanx reaches "
+            f"the object first in {f['map.second_first']} and {f['map.no_contact']} never touch it. The grasp force "
+            f"−(f_np + f_nq) at the last ρ0 ranges from {f['map.grasp_min']} to {f['map.grasp_max']}, the first "
+            f"contact from ρ0 = {f['map.first_min']} to {f['map.first_max']}. The star marks the base mechanism; "
+            f"grey cells failed or never touch.{shown}")
+
+
 def render_html(data: ReportData, facts, tables: dict, files: dict) -> str:
     """The single offline page: text, figures (PNG beside it), tables."""
     cfg = data.config
@@ -449,10 +598,13 @@ def render_html(data: ReportData, facts, tables: dict, files: dict) -> str:
         _figure("finger", finger_text(data), "the finger drawn at the open configuration, the contacts and the end", files),
         f'<figure id="grasp"><img src="grasp.gif" alt="animation of the grasp"><figcaption>The grasp of mechanism '
         f"({_e(data.figure_mechanism)}) along the sweep (animated GIF).</figcaption></figure>",
+        *_variant_section(data, facts, tables, files),
         "<h2>Contact events</h2>", _table(tables["events"]),
+        "<h2>Design diagnostics</h2>", _table(tables["diagnostics"]),
         "<h2>Ejection margins</h2>",
         _figure("margins", margins_text(data, facts), "ejection margins along rho0", files),
         _table(tables["margins"]),
+        *_design_map_section(data, facts, files),
         "<h2>Timings</h2>", _table(tables["timings"]),
         "<h2>Paper vs tool</h2>", _table(tables["paper"]),
         "<h2>Data</h2><p>Read from the Parquet files of <code>" + _e(data.out_dir) + "</code> "
@@ -467,6 +619,25 @@ def render_html(data: ReportData, facts, tables: dict, files: dict) -> str:
             + f"\n<p class=\"note\">Generated by finger {_e(__version__)}.</p></body></html>\n")
 
 
+def _variant_section(data: ReportData, facts, tables: dict, files: dict) -> list[str]:
+    """The QSM variants beyond the paper: two figures, the sentence, the table (none without variants)."""
+    if data.variant_records is None:
+        return []
+    return ["<h2>Beyond the paper: QSM variants</h2>", f"<p>{variants_text(facts, data)}</p>",
+            _figure("variants_step", variant_step_caption(), "QSM variant error against step", files),
+            _figure("variants_time", variant_time_caption(), "QSM variant error against wall time", files),
+            _table(tables["variants"])]
+
+
+def _design_map_section(data: ReportData, facts, files: dict) -> list[str]:
+    """The design map's heatmaps and what they show (none without a map in DIR)."""
+    if data.design_map is None:
+        return []
+    return ["<h2>Design map</h2>",
+            _figure("design_map", design_map_text(facts, data),
+                    "closing class, th_q change, first-contact rho0 and grasp force over the map", files)]
+
+
 def collect_facts(data: ReportData):
     """Every number the page's text quotes (``tables.Facts``)."""
     from core.report import tables as T
@@ -476,6 +647,10 @@ def collect_facts(data: ReportData):
     T.fig4_facts(facts, data.ksm[name], data.designs[name], name)
     T.fig5_facts(facts, data.ksm, data.designs, data.diagnostics)
     T.fig6_facts(facts, data.qsm, name, data.designs[name])
+    if data.variant_records is not None:
+        T.variant_facts(facts, data.variant_records, name, data.variant_provenance)
+    if data.design_map is not None:
+        T.design_map_facts(facts, data.design_map)
     return facts
 
 
@@ -483,8 +658,12 @@ def make_tables(data: ReportData, facts) -> dict:
     from core.report import tables as T
 
     errata = T.read_errata(Path(__file__).resolve().parents[2] / "docs" / "errata.md")
-    return {"events": T.events_table(data), "margins": T.margins_table(data),
-            "timings": T.timing_table(data), "paper": T.paper_vs_tool_table(data, facts, errata)}
+    out = {"events": T.events_table(data), "margins": T.margins_table(data),
+           "diagnostics": T.diagnostics_table(data),
+           "timings": T.timing_table(data), "paper": T.paper_vs_tool_table(data, facts, errata)}
+    if data.variant_records is not None:
+        out["variants"] = T.variants_table(data)
+    return out
 
 
 # --------------------------------------------------------------------------
@@ -537,4 +716,4 @@ def _tick(progress: Progress | None, label: str) -> None:
         progress(label)
 
 
-__all__ = ["build_report", "gather", "read_data", "planned_steps", "ReportData"]
+__all__ = ["build_report", "gather", "read_data", "planned_steps", "page_figures", "ReportData"]

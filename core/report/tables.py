@@ -445,3 +445,150 @@ def read_errata(path: Path) -> list[dict]:
         if line.lstrip().startswith("|") and len(cells) == 5 and re.fullmatch(r"E\d+", cells[0]):
             entries.append(dict(zip(("id", "where", "printed", "code", "kind"), cells)))
     return entries
+
+
+# --------------------------------------------------------------------------
+# Beyond the paper: QSM variants, design diagnostics, design maps
+# --------------------------------------------------------------------------
+#: Issue 6's target for event + corrector at the coarsest step: th_p error below this [rad]
+#: over the whole sweep, at most VARIANT_TARGET_COST times the paper-QSM cost per step.
+VARIANT_TARGET_ERROR = 1e-6
+VARIANT_TARGET_COST = 3.0
+TARGET_VARIANT = "event+corrector"
+
+
+def variant_facts(facts: Facts, records: list, name: str, provenance: dict) -> None:
+    """The QSM variant study (``variants_<name>.parquet``): each variant's fitted order,
+    and event + corrector at the largest step against the paper's QSM (error, cost)."""
+    from core.variant_study import fitted_orders
+
+    src = f"variants_{name}.parquet"
+    for variant, order in fitted_orders(records).items():
+        facts.add(f"variants.{variant}.order", order, ".2f", source=src + " (fitted_order_theta_p)")
+    steps = sorted({r["step_m"] for r in records})
+    facts.add("variants.count", len({r["variant"] for r in records}), ".0f", source=src)
+    facts.add("variants.finest_step", steps[0], ".1f", "µm", scale=1e6, source=src)
+    facts.add("variants.finest_steps", max(r["steps"] for r in records), ".0f", source=src)
+    facts.add("variants.study_s", provenance.get("timings", {}).get("study_s"), ".1f", "s",
+              source=src + " provenance (measured)")
+    at = {(r["variant"], r["step_m"]): r for r in records}
+    big = steps[-1]
+    ec, paper = at.get((TARGET_VARIANT, big)), at.get(("paper", big))
+    if ec is None or paper is None:
+        return
+    k = "variants.target."
+    facts.add(k + "step", big, ".1f", "mm", scale=MM, source=src)
+    facts.add(k + "steps", ec["steps"], ".0f", source=src)
+    facts.add(k + "max_error", ec["max_error_theta_p_rad"], ".2e", "rad", source=src)
+    facts.add(k + "end_error", ec["end_error_theta_p_rad"], ".2e", "rad", source=src)
+    facts.add(k + "paper_max_error", paper["max_error_theta_p_rad"], ".2e", "rad", source=src)
+    facts.add(k + "cost_ratio", ec["cost_ratio_to_paper"], ".2f", source=src + " provenance (measured)")
+    facts.add(k + "wall", ec["wall_time_s"], ".3f", "ms", scale=1e3, source=src + " provenance (measured)")
+    facts.add(k + "paper_wall", paper["wall_time_s"], ".3f", "ms", scale=1e3,
+              source=src + " provenance (measured)")
+    met = (ec["max_error_theta_p_rad"] < VARIANT_TARGET_ERROR
+           and ec["cost_ratio_to_paper"] is not None and ec["cost_ratio_to_paper"] <= VARIANT_TARGET_COST)
+    facts.items[k + "met"] = Fact(float(met), "met" if met else "not met", "", src)
+
+
+def variants_table(data) -> Table:
+    """One row per (variant, step) of ``variants_<m>.parquet``, with its measured wall time."""
+    from core.variant_study import by_variant, fitted_orders
+
+    records = data.variant_records
+    orders = fitted_orders(records)
+    rows = []
+    for variant, mine in by_variant(records).items():
+        for r in mine:
+            ratio = r["cost_ratio_to_paper"]
+            rows.append([variant, step_key(r["step_m"]), str(r["steps"]), str(r["events"]),
+                         fmt(r["max_error_theta_p_rad"], ".3e"), fmt(r["end_error_theta_p_rad"], ".3e"),
+                         fmt(r["max_error_theta_q_rad"], ".3e"), str(r["newton_iterations"]),
+                         fmt(r["wall_time_s"] * 1e3, ".3f"), str(r["repeats"]),
+                         fmt(r["time_per_step_s"] * 1e6, ".3f"), fmt(ratio, ".2f"), fmt(orders[variant], ".2f")])
+    note = (f"Errors against the exact KSM at the grid points (events located), mechanism "
+            f"({data.figure_mechanism}). Wall time: the compiled stepping loop of one run, from the same "
+            f"KSM start, median of the timed runs (compilation excluded); the per-run "
+            "datasets' manifest times also include the derived columns. × paper: cost per step relative "
+            "to the paper's QSM at the same step. Order: least-squares slope of log(max error) against "
+            "log(step) over the errors above 1e-8 rad (the KSM reference's own accuracy); n/a when "
+            "fewer than two are above it.")
+    return Table("QSM variants against the exact KSM",
+                 ["variant", "Δρ0", "steps", "events", "max |Δθp| [rad]", "end |Δθp| [rad]",
+                  "max |Δθq| [rad]", "corrector it.", "wall time [ms]", "timed runs", "per step [µs]", "× paper",
+                  "fitted order"], rows, note)
+
+
+def diagnostics_of(data) -> dict:
+    """mechanism -> design diagnostics as stored in ksm_<m>.parquet (``finger.diagnostics``),
+    or, for a dataset written without them, computed from it (``data.diagnostics``)."""
+    return {m: data.stored_diagnostics.get(m) or data.diagnostics[m].as_dict() for m in data.ksm}
+
+
+def diagnostics_table(data) -> Table:
+    """Design diagnostics (``core.diagnostics``) of each mechanism's exact KSM sweep."""
+    rows, flags = [], []
+    for name, d in diagnostics_of(data).items():
+        def mm(key):
+            return fmt(None if d[key] is None else d[key] * MM, ".3f")
+        second = mm("second_phalanx_first_rho0_m") if d["second_phalanx_first"] else "no"
+        lost = (f"{d['ejection_contact']} at {mm('ejection_rho0_m')}" if d["ejected"] else "none")
+        exit_ = (f"leaves at ρ0 = {mm('workspace_exit_rho0_m')}" if d["workspace_exit"]
+                 else f"inside (margin {fmt(d['workspace_margin_rad'], '.4f')})")
+        rows.append([f"({name})", d["closing_class"] or "n/a",
+                     fmt(d["theta_q_change_before_first_contact_rad"], ".3e"),
+                     fmt(d["theta_p_change_before_first_contact_rad"], ".4f"), second,
+                     mm("first_contact_rho0_m"), mm("second_contact_rho0_m"),
+                     f"{fmt(d['min_margin_p_N'], '.3e')} at {mm('min_margin_p_rho0_m')}",
+                     f"{fmt(d['min_margin_q_N'], '.3e')} at {mm('min_margin_q_rho0_m')}", lost,
+                     fmt(d["grasp_f_np_N"], ".4f"), fmt(d["grasp_f_nq_N"], ".4f"),
+                     fmt(d["grasp_actuator_force_N"], ".4f"), exit_])
+        flags.append(bool(d["ejected"] or d["workspace_exit"] or d["second_phalanx_first"]))
+    note = (f"From the exact KSM sweep of each mechanism (core.diagnostics; stored in each ksm_<m>.parquet "
+            f"as finger.diagnostics and in manifest.json). Closing: sequential when θq changes by less than "
+            f"{_tol('closing_tolerance_rad', data)} rad before the first contact, simultaneous when "
+            f"|Δθq| ≥ {_tol('simultaneous_ratio', data)} |Δθp|, coupled in between. Second phalanx first: "
+            "θq ≥ θqc(θp) reached on the no-contact path (ρ0 [mm] where it happens). Margins −f_n [N] "
+            "(Eq. 22) at ρ0 [mm]; grasp forces at the end of the sweep (f_n < 0 compressive), τ_ρ = k_ρ (ρ − ρ0). "
+            "Workspace: th_1 against the four-bar's range [rad]. Flagged rows eject, leave the workspace or "
+            "touch with the second phalanx first.")
+    return Table("Design diagnostics per mechanism",
+                 ["mechanism", "closing", "Δθq before 1st contact [rad]", "Δθp [rad]",
+                  "2nd phalanx first at ρ0 [mm]", "1st contact ρ0 [mm]", "2nd contact ρ0 [mm]",
+                  "min margin p [N] at ρ0 [mm]", "min margin q [N] at ρ0 [mm]", "contact lost",
+                  "end f_np [N]", "end f_nq [N]", "end τ_ρ [N]", "four-bar workspace"], rows, note, flags)
+
+
+def _tol(key: str, data) -> str:
+    values = {d[key] for d in diagnostics_of(data).values()}
+    return "/".join(f"{v:g}" for v in sorted(values))
+
+
+def design_map_facts(facts: Facts, mapdata) -> None:
+    """What the design map shows: its grid, how many designs close in each class, and the
+    ranges of the grasp force and the first-contact rho0 (``design_map/part-*.parquet``)."""
+    from core.design_map import CLOSING_CLASSES
+
+    src = "design_map/part-*.parquet"
+    f = mapdata.frame
+    failed = f["failure"].notna()
+    facts.add("map.designs", len(f), ".0f", source=src)
+    facts.add("map.expected", int(np.prod(mapdata.shape)), ".0f", source=src + " (grid spec)")
+    facts.add("map.failed", int(failed.sum()), ".0f", source=src)
+    for k, axis in enumerate(mapdata.axes):
+        unit = {"m": "mm", "N*m/rad": "N·mm/rad"}.get(axis.unit, axis.unit)
+        facts.add(f"map.axis{k}.from", float(axis.shown(axis.values.min())), ".4g", unit, source=src)
+        facts.add(f"map.axis{k}.to", float(axis.shown(axis.values.max())), ".4g", unit, source=src)
+        facts.add(f"map.axis{k}.n", axis.values.size, ".0f", source=src)
+    for c in CLOSING_CLASSES:
+        facts.add(f"map.class.{c}", int(((f["closing_class"] == c) & ~failed).sum()), ".0f", source=src)
+    grasp = -(f["grasp_f_np_N"].astype(float).fillna(0.0) + f["grasp_f_nq_N"].astype(float).fillna(0.0))
+    grasp = grasp[~failed]
+    first = f["first_contact_rho0_m"].astype(float)[~failed].dropna()
+    facts.add("map.grasp_min", grasp.min() if len(grasp) else None, ".3f", "N", source=src)
+    facts.add("map.grasp_max", grasp.max() if len(grasp) else None, ".3f", "N", source=src)
+    facts.add("map.first_min", first.min() if len(first) else None, ".3f", "mm", scale=MM, source=src)
+    facts.add("map.first_max", first.max() if len(first) else None, ".3f", "mm", scale=MM, source=src)
+    facts.add("map.no_contact", int((f["first_contact_rho0_m"].isna() & ~failed).sum()), ".0f", source=src)
+    facts.add("map.second_first", int((f["second_phalanx_first"].astype(bool) & ~failed).sum()), ".0f",
+              source=src)
