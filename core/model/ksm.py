@@ -27,7 +27,7 @@ from .mechanism import (
     BOTH_CONTACTS, NO_CONTACT, contact_rule, event_values, fill_kinematics, fill_springs,
     frozen_l_q, new_workspace,
 )
-from .statics import borrowed, hot_kernel, residual_into
+from .statics import borrowed, residual_into
 from .stiffness import stiffness_into, transmission_from_workspace
 
 OK, NOT_CONVERGED, OUT_OF_WORKSPACE = 0, 1, 2
@@ -51,14 +51,13 @@ def _max_abs(v):
     return max(abs(v[0]), abs(v[1]))
 
 
-@hot_kernel
+@njit(cache=True)
 def newton(psi, rho0, p, l_q, ws, S):
     """Solve S(psi, rho0) = 0 in place from the guess ``psi`` (springs already in ``ws``).
 
     Returns (status, iterations, |S|_inf [N*m]). ``S`` is scratch; the trial
     point and K_M live in the workspace's scratch (nothing is allocated).
     """
-    psi, p, ws, S = borrowed(psi), borrowed(p), borrowed(ws), borrowed(S)
     tol = RESIDUAL_TOL * residual_scale(p, rho0)
     if not fill_kinematics(psi[0], psi[1], p, l_q, ws):
         return OUT_OF_WORKSPACE, 0, math.inf
@@ -125,10 +124,9 @@ def solve_from(psi_from, rho0_from, rho0_to, p, l_q, ws, S, psi_out):
     return _solve_from(psi_from, rho0_from, rho0_to, p, l_q, ws, S, psi_out, False)
 
 
-@hot_kernel
+@njit(cache=True)
 def _solve_from(psi_from, rho0_from, rho0_to, p, l_q, ws, S, psi_out, filled):
     """``solve_from``; ``filled``: ``ws`` already holds the kinematics at psi_from (saves one fill)."""
-    psi_from, p, ws, S, psi_out = borrowed(psi_from), borrowed(p), borrowed(ws), borrowed(S), borrowed(psi_out)
     tmp, cur = ws[19][2], ws[19][3]  # W_VEC rows 2, 3
     total = 0
     for guess_kind in range(2):
@@ -231,7 +229,7 @@ def sweep(rho0s, p, psi_start, state0, l_q0, exact, out):
     return _sweep(rho0s, p, psi_start, state0, l_q0, exact, out, new_workspace(), np.empty((4, 2)))
 
 
-@hot_kernel
+@njit(cache=True)
 def _sweep(rho0s, p, psi_start, state0, l_q0, exact, out, ws, vecs):
     """``sweep`` on a workspace and four scratch vectors owned by the caller."""
     ws, p, vecs = borrowed(ws), borrowed(p), borrowed(vecs)

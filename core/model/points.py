@@ -14,7 +14,7 @@ from .design import I_KRHO
 from .ksm import C_LQ, C_RHO0, C_STATE, C_TH1, C_THP
 from .mechanism import event_values, fill_kinematics, fill_springs, new_workspace
 from .qg2011 import distal_angle, second_contact_angle
-from .statics import borrowed, ejection_normal_forces_into, hot_kernel, local_contact_forces, residual_into
+from .statics import borrowed, ejection_normal_forces_into, local_contact_forces, residual_into
 from .stiffness import stiffness_terms_into, transmission_from_stiffness
 
 # name -> unit, in column order of ``evaluate``'s output.
@@ -42,7 +42,7 @@ def evaluate(rows, p):
     return out
 
 
-@hot_kernel
+@njit(cache=True)
 def _evaluate(rows, p, out, ws, vecs):
     """``evaluate`` into ``out`` on a workspace and scratch vectors owned by the caller."""
     ws, p, vecs = borrowed(ws), borrowed(p), borrowed(vecs)
@@ -84,7 +84,7 @@ def stiffness_terms_rows(rows, p):
     return out
 
 
-@hot_kernel
+@njit(cache=True)
 def _stiffness_terms_rows(rows, p, out, ws):
     """``stiffness_terms_rows`` into ``out`` on a workspace owned by the caller."""
     ws, p = borrowed(ws), borrowed(p)

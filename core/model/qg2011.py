@@ -462,13 +462,9 @@ def fill_kinematics(th_p, th_1, p, l_q, ws):
                             ws[6], ws[7], ws[8], ws[9], ws[10])
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True)
 def _fill_kinematics(th_p, th_1, p, l_q, lam, G, dG, rho, H, dH, x, J, dJ, frame, dframe):
-    """``fill_kinematics`` on the workspace's kinematic arrays (W_LAM .. W_DFRAME).
-
-    Compiled without reference counting (see ``statics.hot_kernel``): it
-    allocates nothing and returns no array.
-    """
+    """``fill_kinematics`` on the workspace's kinematic arrays (W_LAM .. W_DFRAME)."""
     lo, hi = four_bar_workspace(p)
     if not (lo < th_1 < hi):
         return False

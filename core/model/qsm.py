@@ -13,7 +13,7 @@ from numba import njit
 
 from .ksm import OK, OUT_OF_WORKSPACE, _write_row
 from .mechanism import BOTH_CONTACTS, contact_rule, fill_kinematics, fill_springs, frozen_l_q, new_workspace
-from .statics import borrowed, hot_kernel
+from .statics import borrowed
 from .stiffness import transmission_from_workspace
 
 
@@ -45,7 +45,7 @@ def sweep(rho0s, p, psi_start, state0, l_q0, out):
     return _sweep(rho0s, p, psi_start, state0, l_q0, out, new_workspace(), np.empty((2, 2)))
 
 
-@hot_kernel
+@njit(cache=True)
 def _sweep(rho0s, p, psi_start, state0, l_q0, out, ws, vecs):
     """``sweep`` on a workspace and two scratch vectors owned by the caller."""
     ws, p, vecs = borrowed(ws), borrowed(p), borrowed(vecs)

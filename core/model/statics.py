@@ -62,16 +62,6 @@ def borrowed(typingctx, arrays):
     return None
 
 
-#: Decorator of the hot loops (Newton, continuation, sweeps): numba-compiled and
-#: cached like the rest, but without numba's reference counting (NRT), which
-#: otherwise costs ~0.4 us per point in calls of NRT_incref/NRT_decref. Such a
-#: kernel (1) allocates nothing -- numba refuses to compile an allocation
-#: without NRT, which keeps the hot path allocation-free -- (2) returns no
-#: array, and (3) ``borrowed``s its array arguments first, so that the
-#: reference-counted functions it calls see unreferenced views.
-hot_kernel = njit(cache=True, _nrt=False)
-
-
 @njit(cache=True, inline='always')
 def contact_force(ws, i):
     """Object force on the finger at contact i, f_i = -k_i (x_i - x_ic) [N], Eq. (19)."""

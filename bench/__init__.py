@@ -1,0 +1,93 @@
+"""Benchmarks of ``finger`` (issue 5): ``python -m bench`` or ``make bench``.
+
+``bench.__main__`` times the compiled model against plain implementations
+(``bench.baseline``: scalar Python, scipy) and the CLI commands, runs the
+``run()`` of every ``bench/bench_*.py`` module, and prints one table with the
+machine it ran on. Speed is measured here, never asserted in the tests.
+
+A row is ``Row(name, measured, target, baseline, ratio)``: ``name`` carries
+the unit, ``target`` is a number (same unit as ``measured``), a text such as
+``"<= 1; >= 30x"``, or None; ``ratio`` is baseline / measured unless the
+name says otherwise. Timings are medians of several rounds, compilation
+excluded (one warm-up call first) unless the row says "cold".
+"""
+from __future__ import annotations
+
+import os
+import platform
+import statistics
+import time
+from typing import Callable, NamedTuple
+
+ROUNDS = 7  # rounds per timing; the median is reported
+MIN_SECONDS = 0.05  # each round repeats the call until this much time has passed
+
+
+class Row(NamedTuple):
+    name: str
+    measured: float
+    target: float | str | None
+    baseline: float | None
+    ratio: float | None
+
+
+def seconds_per_call(fn: Callable[[], object], rounds: int = ROUNDS, min_seconds: float = MIN_SECONDS) -> float:
+    """Median over ``rounds`` of the wall time of one call of ``fn`` [s] (call once before to warm up)."""
+    samples = []
+    for _ in range(rounds):
+        calls, t0 = 0, time.perf_counter()
+        while True:
+            fn()
+            calls += 1
+            elapsed = time.perf_counter() - t0
+            if elapsed >= min_seconds:
+                break
+        samples.append(elapsed / calls)
+    return statistics.median(samples)
+
+
+def _cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def _memory_gb() -> float | None:
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemTotal"):
+                    return int(line.split()[1]) / 2**20
+    except OSError:
+        pass
+    return None
+
+
+def machine() -> dict:
+    """What the numbers were measured on: CPU, cores, memory, load, library versions."""
+    import llvmlite
+    import numba
+    import numpy
+    import scipy
+
+    info = {
+        "cpu": _cpu_model(),
+        "cores": os.cpu_count(),
+        "cores usable": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
+        "memory [GB]": None if _memory_gb() is None else round(_memory_gb(), 1),
+        "os": platform.platform(),
+        "python": platform.python_version(),
+        "numpy": numpy.__version__,
+        "scipy": scipy.__version__,
+        "numba": numba.__version__,
+        "llvmlite": llvmlite.__version__,
+        "numba threads": numba.config.NUMBA_NUM_THREADS,
+    }
+    if hasattr(os, "getloadavg"):
+        info["load average (1, 5, 15 min)"] = " ".join(f"{x:.2f}" for x in os.getloadavg())
+    return info
