@@ -102,7 +102,7 @@ CONFIG_CASES = [
     ("sweep leaves the workspace", set_key("sweep.rho0_start", "5 mm"), 2,
      ["sweep.rho0_start = '5 mm'", "mechanism a", "four-bar workspace", "rho0 = 5 mm"]),
     ("Newton fails", set_key("mechanisms.a.object.k_c", "1e13 N/m"), 3,
-     ["mechanism a", "no static equilibrium", "rho0 = 21.7 mm"]),
+     ["mechanism a", "no static equilibrium", "rho0 = 21.637"]),
 ]
 
 

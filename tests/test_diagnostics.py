@@ -120,13 +120,17 @@ def test_margin_crossing_is_located_between_rows():
 
 
 def test_workspace_exit_inside_the_sweep():
-    """q_c out of reach: th_1 runs down to the four-bar's lower bound near 27.7 mm; the exit rho0 is
-    the last one the equilibrium path reaches, just past the last solved grid point."""
-    design = paper_design("a").replace(x_qc=25e-3, y_qc=45e-3)
+    """q_c where the second phalanx never points (th_qc beyond the range of th_q): th_1
+    runs down to the four-bar's lower bound near 27.69 mm; the exit rho0 is where the
+    equilibrium path ends, located between the last solved grid point and the next.
+    (q_c = (25, 45) mm, used before, is reached at 27.627 mm just before the fold: the
+    0.1 mm grid step used to hide that contact.)"""
+    design = paper_design("a").replace(x_qc=0.020, y_qc=0.036)
     d = diagnose_design(design, GRID)
     assert d.workspace_exit and d.failure.startswith("WorkspaceExit")
     assert d.rho0_reached_m < d.workspace_exit_rho0_m <= d.failure_rho0_m
-    assert d.failure_rho0_m - d.rho0_reached_m == pytest.approx(0.1e-3, abs=1e-12)
+    assert d.rho0_reached_m < d.failure_rho0_m < d.rho0_reached_m + 0.1e-3
+    assert d.failure_rho0_m == pytest.approx(27.6905e-3, abs=1e-7)
     lo, hi = four_bar_workspace(design.as_vector())
     assert (d.workspace_theta_1_min_rad, d.workspace_theta_1_max_rad) == (lo, hi)
     assert 0 < d.theta_1_min_rad - lo < 0.02  # the last solved point is close to the bound

@@ -140,9 +140,24 @@ def test_qsm_starts_from_ksm_and_switches_contacts_at_end_of_step():
 def test_workspace_exit_is_an_exception_naming_rho0():
     p = paper_design("a")
     with pytest.raises((WorkspaceExit, EquilibriumNotFound)) as err:
-        # q_c out of reach: after the first contact th_1 closes until the four-bar folds.
-        api.ksm_sweep(p.replace(x_qc=-0.2, y_qc=0.0), np.linspace(0.015, 0.05, 141))
+        # q_c where the second phalanx never points (th_qc beyond the th_q range):
+        # after the first contact th_1 closes until the four-bar folds.
+        api.ksm_sweep(p.replace(x_qc=0.020, y_qc=0.036), np.linspace(0.015, 0.05, 141))
     assert isinstance(err.value, WorkspaceExit)
-    assert "rho0 = 27.75 mm" in str(err.value)
+    # Reported where the path really ends, located between grid points.
+    assert "rho0 = 27.690" in str(err.value)
     lo, hi = four_bar_workspace(p.as_vector())
     assert lo == pytest.approx(0.92197, abs=1e-5) and hi == pytest.approx(1.79649, abs=1e-5)
+
+
+@pytest.mark.parametrize("mechanism", ["a", "b", "c", "d"])
+@pytest.mark.parametrize("points", [3, 5])
+def test_coarse_grid_finds_the_same_events_and_end_state(sweeps, mechanism, points):
+    """A grid of a few points crosses both contacts between two points; the state-1
+    path alone would fold the four-bar before the end, so the events must be
+    found on the way (regression: a spurious WorkspaceExit on coarse grids)."""
+    fine = sweeps[mechanism]
+    coarse = api.ksm_sweep(paper_design(mechanism), np.linspace(0.015, 0.035, points))
+    np.testing.assert_allclose(coarse.events[:, ksm.C_RHO0], fine.events[:, ksm.C_RHO0], rtol=0, atol=1e-12)
+    for name in ("theta_p", "theta_1", "rho"):
+        assert coarse[name][-1] == pytest.approx(fine[name][-1], abs=1e-10)

@@ -87,6 +87,9 @@ def ksm_sweep(design, rho0s, *, exact: bool = True, psi_start=None) -> Sweep:
     start = rest_configuration(p) if psi_start is None else np.asarray(psi_start, float)
     out = np.zeros((rho0s.size + 2 * MAX_EVENTS, ksm.N_ROW))
     n, status, k, r = ksm.sweep(rho0s, p, start, NO_CONTACT, 0.0, exact, out)
+    if n > out.shape[0]:  # more events than the buffer holds: run again with room for all
+        out = np.zeros((n, ksm.N_ROW))
+        n, status, k, r = ksm.sweep(rho0s, p, start, NO_CONTACT, 0.0, exact, out)
     if status != ksm.OK:
         _raise_for(status, r, p)
     return Sweep("ksm", p, out[:n].copy())

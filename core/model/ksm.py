@@ -24,6 +24,7 @@ from numba import njit
 
 from .design import I_KRHO, I_L, I_TH10, I_THP0
 from .mechanism import (
+    four_bar_workspace,
     BOTH_CONTACTS, NO_CONTACT, contact_rule, event_values, fill_kinematics, fill_springs,
     frozen_l_q, new_workspace,
 )
@@ -34,6 +35,9 @@ OK, NOT_CONVERGED, OUT_OF_WORKSPACE = 0, 1, 2
 RESIDUAL_TOL = 1e-10  # |S|_inf relative to the torque scale k_rho * rho0 * l
 RHO0_TOL = 1e-13  # [m] bracket width at which a contact event is located
 MAX_NEWTON = 60
+MIN_SUBSTEP = 1e-9  # [m] smallest rho0 increment tried before a failure is reported
+MAX_EVENTS_PER_POINT = 8  # contact switches allowed between two grid points
+WORKSPACE_NEAR = 1e-2  # [rad] a path ending this close to a th_1 bound left the workspace
 
 # Columns of a sweep row.
 C_RHO0, C_THP, C_TH1, C_STATE, C_LQ, C_EVENT, C_ITER, C_RES = range(8)
@@ -93,6 +97,31 @@ def newton(psi, rho0, p, l_q, ws, S):
         psi[0], psi[1] = trial[0], trial[1]
         norm = new_norm
     return (OK if norm <= tol else NOT_CONVERGED), MAX_NEWTON, norm
+
+
+@njit(cache=True)
+def polish(psi, rho0, p, l_q, ws, S):
+    """One more Newton step from an equilibrium ``newton`` just accepted (``ws`` and
+    ``S`` hold its kinematics and residual), kept if |S| does not grow.
+
+    Newton stops at the residual tolerance, i.e. th_p good to ~1e-10 rad; the
+    contact events need the equilibrium to round-off to be located to 1e-12 m.
+    """
+    norm = _max_abs(S)
+    K = stiffness_into(rho0, ws)
+    det = K[0, 0] * K[1, 1] - K[0, 1] * K[1, 0]
+    if det == 0.0 or not math.isfinite(det):
+        return
+    trial = ws[19][0]  # W_VEC row 0
+    trial[0] = psi[0] - (K[1, 1] * S[0] - K[0, 1] * S[1]) / det
+    trial[1] = psi[1] - (K[0, 0] * S[1] - K[1, 0] * S[0]) / det
+    if fill_kinematics(trial[0], trial[1], p, l_q, ws):
+        residual_into(trial, rho0, ws, S)
+        if _max_abs(S) <= norm:
+            psi[0], psi[1] = trial[0], trial[1]
+            return
+    fill_kinematics(psi[0], psi[1], p, l_q, ws)
+    residual_into(psi, rho0, ws, S)
 
 
 @njit(cache=True, inline='always')
@@ -164,6 +193,20 @@ def _solve_from(psi_from, rho0_from, rho0_to, p, l_q, ws, S, psi_out, filled):
 
 
 @njit(cache=True)
+def _failure_cause(cause, psi_last, p):
+    """Why the equilibrium path ends at psi_last (the last converged point).
+
+    Newton near a fold of the four-bar fails with a singular K_M before any trial
+    leaves the workspace; a path that ends with th_1 within WORKSPACE_NEAR of a
+    bound of Eq. (12)'s range is a workspace exit whatever the last status said.
+    """
+    lo, hi = four_bar_workspace(p)
+    if psi_last[1] - lo < WORKSPACE_NEAR or hi - psi_last[1] < WORKSPACE_NEAR:
+        return OUT_OF_WORKSPACE
+    return cause
+
+
+@njit(cache=True)
 def _event_index(state, new_state):
     """Which event function (0: th_p - th_pc, 1: th_q - th_qc) a state change crosses."""
     if state == NO_CONTACT or new_state == NO_CONTACT:
@@ -199,6 +242,7 @@ def locate_event(idx, rho_a, psi_a, rho_b, psi_b, p, l_q, ws, S, psi_out):
         iters += it
         if status != OK:
             return status, c, iters
+        polish(pc, c, p, l_q, ws, S)
         fc = event_values(pc[0], pc[1], p)[idx]
         if fc * fb < 0.0:
             a, fa, pa[0], pa[1] = b, fb, pb[0], pb[1]
@@ -260,37 +304,61 @@ def _sweep(rho0s, p, psi_start, state0, l_q0, exact, out, ws, vecs):
                 state = new_state
                 fill_springs(p, state, ws)
                 filled = False  # l_q may have changed
-        status, iters, res = _solve_from(prev, prev_rho0, r0, p, l_q, ws, S, psi, filled)
-        if status != OK:
-            return row, status, k, r0
-        if exact:
-            for _ in range(8):
+        if not exact:
+            status, iters, res = _solve_from(prev, prev_rho0, r0, p, l_q, ws, S, psi, filled)
+            if status != OK:
+                return row, status, k, r0
+        else:
+            # Advance to r0 in the current contact state. The state's own path can
+            # end (the four-bar folds) beyond an event that would have switched it,
+            # so a failed solve halves the increment and looks for the event on the way.
+            target = r0
+            events = 0
+            cause = OK  # why the first attempt towards r0 failed
+            while True:
+                status, iters, res = _solve_from(prev, prev_rho0, target, p, l_q, ws, S, psi, filled)
+                if status != OK:
+                    filled = False
+                    if cause == OK:
+                        cause = status
+                    if abs(target - prev_rho0) <= MIN_SUBSTEP:
+                        # Inside the sweep: the rho0 where the path ends. Before the
+                        # first point (on the way from rest) the first point is unreachable.
+                        return row, _failure_cause(cause, prev, p), k, (target if k > 0 else r0)
+                    target = 0.5 * (prev_rho0 + target)
+                    continue
                 new_state = contact_rule(psi[0], psi[1], p)
-                if new_state == state:
+                if new_state != state:
+                    events += 1
+                    if events > MAX_EVENTS_PER_POINT:
+                        return row, NOT_CONVERGED, k, target  # the contact state chatters
+                    idx = _event_index(state, new_state)
+                    status, ev_rho0, it = locate_event(idx, prev_rho0, prev, target, psi, p, l_q, ws, S, ev)
+                    if status != OK:
+                        return row, status, k, ev_rho0
+                    # The state just past the crossing; the rule is checked again after the next solve.
+                    if idx == 0:
+                        state = NO_CONTACT if state != NO_CONTACT else 1
+                    else:
+                        state = BOTH_CONTACTS if state == 1 else 1
+                    if state == BOTH_CONTACTS:
+                        l_q = frozen_l_q(ev[0], ev[1], p)
+                    fill_springs(p, state, ws)
+                    filled = fill_kinematics(ev[0], ev[1], p, l_q, ws)
+                    residual_into(ev, ev_rho0, ws, S)
+                    if row < max_rows:
+                        _write_row(out, row, ev_rho0, ev, state, l_q, 1.0, it, _max_abs(S))
+                    row += 1
+                    prev[0], prev[1] = ev[0], ev[1]
+                    prev_rho0 = ev_rho0
+                    target = r0
+                    continue
+                if target == r0:
                     break
-                idx = _event_index(state, new_state)
-                status, ev_rho0, it = locate_event(idx, prev_rho0, prev, r0, psi, p, l_q, ws, S, ev)
-                if status != OK:
-                    return row, status, k, ev_rho0
-                # The state just past the crossing; the rule is checked again below.
-                if idx == 0:
-                    target = NO_CONTACT if state != NO_CONTACT else 1
-                else:
-                    target = BOTH_CONTACTS if state == 1 else 1
-                if target == BOTH_CONTACTS:
-                    l_q = frozen_l_q(ev[0], ev[1], p)
-                state = target
-                fill_springs(p, state, ws)
-                filled = fill_kinematics(ev[0], ev[1], p, l_q, ws)
-                residual_into(ev, ev_rho0, ws, S)
-                if row < max_rows:
-                    _write_row(out, row, ev_rho0, ev, state, l_q, 1.0, it, _max_abs(S))
-                row += 1
-                prev[0], prev[1] = ev[0], ev[1]
-                prev_rho0 = ev_rho0
-                status, iters, res = _solve_from(prev, prev_rho0, r0, p, l_q, ws, S, psi, filled)
-                if status != OK:
-                    return row, status, k, r0
+                prev[0], prev[1] = psi[0], psi[1]
+                prev_rho0 = target
+                filled = True
+                target = r0
         filled = True
         if row < max_rows:
             _write_row(out, row, r0, psi, state, l_q, 0.0, iters, res)

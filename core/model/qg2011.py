@@ -356,16 +356,31 @@ def event_values(th_p, th_1, p):
 
 
 @njit(cache=True)
-def contact_rule(th_p, th_1, p):
-    """Contact state of Sect. 3.3.1 at psi: 0 if th_p < th_pc; else 2 if th_q >= th_qc, else 1.
+def state_of_angles(th_p, th_q, p):
+    """Contact state of Sect. 3.3.1 from the phalanx angles (th_p, th_q) [rad].
 
-    The second event function (a four-bar solve) is only evaluated once th_p >= th_pc.
+    0 if th_p < th_pc; else 2 if th_q >= th_qc(th_p), else 1. th_q - th_qc is an
+    angle wrapped to (-pi, pi]: only a phalanx that has turned less than a
+    quarter turn past q_c touches it; past that the line meets q_c's direction
+    from behind (the wrap through +-pi), which is no contact.
     """
     if _first_event(th_p, p) < 0.0:
         return NO_CONTACT
-    if _second_event(th_p, th_1, p) < 0.0:
+    e_q = wrap_angle(th_q - second_contact_angle(th_p, p))
+    if e_q < 0.0 or e_q > 0.5 * math.pi:
         return FIRST_CONTACT
     return BOTH_CONTACTS
+
+
+@njit(cache=True)
+def contact_rule(th_p, th_1, p):
+    """Contact state of Sect. 3.3.1 at psi = (th_p, th_1), see ``state_of_angles``.
+
+    The four-bar is only solved once th_p >= th_pc.
+    """
+    if _first_event(th_p, p) < 0.0:
+        return NO_CONTACT
+    return state_of_angles(th_p, distal_angle(four_bar(th_1, p)[0], p), p)
 
 
 @njit(cache=True)

@@ -22,7 +22,7 @@ from matplotlib.animation import PillowWriter  # noqa: E402
 
 from core.model import layout  # noqa: E402
 from core.model.design import I_THPC  # noqa: E402
-from core.model.qg2011 import second_contact_angle  # noqa: E402
+from core.model.qg2011 import second_contact_angle, state_of_angles  # noqa: E402
 
 MM = 1e3  # m -> mm for display
 #: Fill of each contact state (Fig. 5's white / pale grey / dark grey).
@@ -109,11 +109,10 @@ def plot_fig4(run, *, ax=None, title=None):
 # Fig. 5: the (th_p, th_q) plane
 # --------------------------------------------------------------------------
 def contact_state_map(th_p: np.ndarray, th_q: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """Contact state (0, 1, 2) at each (th_p, th_q) [rad] from the conditions of Sect. 3.3.1:
-    first contact where th_p >= th_pc, both where also th_q >= th_qc(th_p) (reading 4)."""
-    th_qc = np.vectorize(second_contact_angle, excluded={1})(th_p, p)
-    first = th_p >= p[I_THPC]
-    return np.where(first, np.where(th_q >= th_qc, 2, 1), 0)
+    """Contact state (0, 1, 2) at each (th_p, th_q) [rad]: the model's own rule of
+    Sect. 3.3.1 (first contact where th_p >= th_pc, both where also th_q >= th_qc(th_p),
+    reading 4), ``core.model.qg2011.state_of_angles``."""
+    return np.vectorize(state_of_angles, excluded={2})(th_p, th_q, p)
 
 
 def _contact_plane(ax, runs: dict, p: np.ndarray, xlim, ylim, resolution: int) -> None:
