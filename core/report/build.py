@@ -32,6 +32,7 @@ from typing import Callable
 import numpy as np
 
 from core.config import StudyConfig, load_config
+from core.warmup import finish, start_background_compile
 from core.model.design import I_THPC
 
 Progress = Callable[[str], None]
@@ -680,7 +681,13 @@ def build_report(config_path, out_dir, progress: Progress | None = None, *,
     """
     config = load_config(config_path)
     out_dir = Path(out_dir)
-    data = gather(config, out_dir, overwrite=overwrite, progress=progress)
+    # The variant kernels compile on the other core while this process compiles
+    # (or loads) the KSM; on a warm cache the child only loads them.
+    child = start_background_compile(report_variants(config) or [])
+    try:
+        data = gather(config, out_dir, overwrite=overwrite, progress=progress)
+    finally:
+        finish(child)
     run_checks(data)
     _tick(progress, "checks")
     final = out_dir / REPORT_DIR
