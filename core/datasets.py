@@ -520,6 +520,9 @@ def _scene_messages(columns, p: np.ndarray, rows: np.ndarray, period: int, dista
     return _JsonTemplate(scene_document()).messages(values)
 
 
+MCAP_BLOCK = 500  # frames whose messages are built at once
+
+
 def write_mcap(path: str | Path, columns: dict[str, np.ndarray], rows_psi: np.ndarray,
                p: np.ndarray, *, config_yaml: str, config_text: str, config_name: str,
                provenance: dict, distal_length: float, tool: str,
@@ -554,14 +557,18 @@ def write_mcap(path: str | Path, columns: dict[str, np.ndarray], rows_psi: np.nd
             channels[topic] = writer.register_channel(
                 topic=topic, message_encoding="json", schema_id=sid,
                 metadata={"stride": str(stride), "log_period_ns": str(period)})
-        streams = ((TOPIC_STATE, _state_messages(columns, rows)),
-                   (TOPIC_STIFFNESS, _stiffness_messages(columns, terms, rows)),
-                   (TOPIC_SCENE, _scene_messages(columns, p, rows, period, distal_length)))
-        for topic, messages in streams:
-            for i, data in zip(rows, messages):
-                t = int(i) * period
-                writer.add_message(channel_id=channels[topic], log_time=t, publish_time=t,
-                                   data=data, sequence=int(i))
+        # Frames go out in blocks, all three topics per block: the JSON literals of
+        # one block are alive at a time (10^4 frames at once cost ~200 MB of RSS).
+        for start in range(0, rows.size, MCAP_BLOCK):
+            block, block_terms = rows[start:start + MCAP_BLOCK], terms[start:start + MCAP_BLOCK]
+            streams = ((TOPIC_STATE, _state_messages(columns, block)),
+                       (TOPIC_STIFFNESS, _stiffness_messages(columns, block_terms, block)),
+                       (TOPIC_SCENE, _scene_messages(columns, p, block, period, distal_length)))
+            for topic, messages in streams:
+                for i, data in zip(block, messages):
+                    t = int(i) * period
+                    writer.add_message(channel_id=channels[topic], log_time=t, publish_time=t,
+                                       data=data, sequence=int(i))
         record = {"config": config_yaml, "provenance": json.dumps(provenance, sort_keys=True),
                   "recording": json.dumps(info, sort_keys=True)}
         if diagnostics is not None:

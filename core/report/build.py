@@ -200,6 +200,12 @@ def gather(config: StudyConfig, out_dir: Path, *, overwrite: bool = False,
     return data
 
 
+# The columns of the QSM runs Fig. 6 and its facts use: the 10^5-row runs are read
+# without the other ~40 columns (about 35 MB each).
+QSM_COLUMNS_USED = ("rho0", "theta_p", "theta_q", "theta_qc", "l_q", "contact_state",
+                    "ksm_contact_state", "err_theta_p")
+
+
 def read_data(config: StudyConfig, out_dir: Path, ksm_files, err_files, reused=()) -> ReportData:
     """Read the Parquet files named (they exist, made from ``config``) into ``ReportData``."""
     import pandas as pd
@@ -225,7 +231,7 @@ def read_data(config: StudyConfig, out_dir: Path, ksm_files, err_files, reused=(
         e = entries[f]
         if e.get("kind") != "qsm" or e.get("variant", PAPER_VARIANT) != PAPER_VARIANT:
             continue  # summaries, and the variants' runs (their summary is variant_file)
-        qsm[e["step"]] = pd.read_parquet(out_dir / f)
+        qsm[e["step"]] = pd.read_parquet(out_dir / f, columns=list(QSM_COLUMNS_USED))
         timings["qsm"][e["step"]] = {"points": e["rows"], **e["timings"]}
     _, provenance = parquet_metadata(out_dir / summary_file)
     records, variant_prov = None, {}
