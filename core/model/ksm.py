@@ -24,9 +24,8 @@ from numba import njit
 
 from .design import I_KRHO, I_L, I_TH10, I_THP0
 from .mechanism import (
-    four_bar_workspace,
-    BOTH_CONTACTS, NO_CONTACT, contact_rule, event_values, fill_kinematics, fill_springs,
-    frozen_l_q, new_workspace,
+    BOTH_CONTACTS, NO_CONTACT, contact_rule, event_index, event_values, fill_kinematics,
+    fill_springs, four_bar_workspace, frozen_l_q, new_workspace, state_after,
 )
 from .statics import borrowed, residual_into
 from .stiffness import stiffness_into, transmission_from_workspace
@@ -207,14 +206,6 @@ def _failure_cause(cause, psi_last, p):
 
 
 @njit(cache=True)
-def _event_index(state, new_state):
-    """Which event function (0: th_p - th_pc, 1: th_q - th_qc) a state change crosses."""
-    if state == NO_CONTACT or new_state == NO_CONTACT:
-        return 0
-    return 1
-
-
-@njit(cache=True)
 def locate_event(idx, rho_a, psi_a, rho_b, psi_b, p, l_q, ws, S, psi_out):
     """rho0 in [rho_a, rho_b] where event function ``idx`` crosses 0 on the current
     equilibrium path (Illinois regula falsi, bracket to RHO0_TOL). Returns (status, rho0*, iterations)."""
@@ -332,15 +323,12 @@ def _sweep(rho0s, p, psi_start, state0, l_q0, exact, out, ws, vecs):
                     events += 1
                     if events > MAX_EVENTS_PER_POINT:
                         return row, NOT_CONVERGED, k, target  # the contact state chatters
-                    idx = _event_index(state, new_state)
+                    idx = event_index(state, new_state)
                     status, ev_rho0, it = locate_event(idx, prev_rho0, prev, target, psi, p, l_q, ws, S, ev)
                     if status != OK:
                         return row, status, k, ev_rho0
                     # The state just past the crossing; the rule is checked again after the next solve.
-                    if idx == 0:
-                        state = NO_CONTACT if state != NO_CONTACT else 1
-                    else:
-                        state = BOTH_CONTACTS if state == 1 else 1
+                    state = state_after(idx, state)
                     if state == BOTH_CONTACTS:
                         l_q = frozen_l_q(ev[0], ev[1], p)
                     fill_springs(p, state, ws)

@@ -384,6 +384,22 @@ def contact_rule(th_p, th_1, p):
 
 
 @njit(cache=True)
+def event_index(state, new_state):
+    """Which event function (0: th_p - th_pc, 1: th_q - th_qc) a state change crosses."""
+    if state == NO_CONTACT or new_state == NO_CONTACT:
+        return 0
+    return 1
+
+
+@njit(cache=True)
+def state_after(idx, state):
+    """Contact state just past a crossing of event function ``idx`` from ``state`` (Sect. 3.3.1)."""
+    if idx == 0:
+        return FIRST_CONTACT if state == NO_CONTACT else NO_CONTACT
+    return BOTH_CONTACTS if state == FIRST_CONTACT else FIRST_CONTACT
+
+
+@njit(cache=True)
 def frozen_l_q(th_p, th_1, p):
     """l_q to freeze when the second contact is established at (th_p, th_1) [m] (reading 5)."""
     return second_contact_distance(th_p, p)

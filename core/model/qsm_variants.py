@@ -50,8 +50,8 @@ from numba import njit
 from . import qsm
 from .ksm import C_LQ, C_RHO0, C_STATE, C_TH1, C_THP, OK, OUT_OF_WORKSPACE, _write_row
 from .mechanism import (
-    BOTH_CONTACTS, FIRST_CONTACT, NO_CONTACT, contact_rule, event_values, fill_kinematics,
-    fill_springs, four_bar_workspace, frozen_l_q, new_workspace,
+    BOTH_CONTACTS, FIRST_CONTACT, NO_CONTACT, contact_rule, event_index, event_values,
+    fill_kinematics, fill_springs, four_bar_workspace, frozen_l_q, new_workspace, state_after,
 )
 from .qg2011 import distal_angle, four_bar
 from .statics import borrowed, residual_into
@@ -133,22 +133,6 @@ def step_path(psi0, rho0, ds, T0, p, l_q, ws, heun, corrector, S, T1, Tn, out):
     if status == OK and not (math.isfinite(out[0]) and math.isfinite(out[1])):
         status = STEP_FAILED
     return status
-
-
-@njit(cache=True)
-def event_index(state, new_state):
-    """Which event function (0: th_p - th_pc, 1: th_q - th_qc) a state change crosses."""
-    if state == NO_CONTACT or new_state == NO_CONTACT:
-        return 0
-    return 1
-
-
-@njit(cache=True)
-def state_after(idx, state):
-    """Contact state just past a crossing of event function ``idx`` from ``state`` (Sect. 3.3.1)."""
-    if idx == 0:
-        return FIRST_CONTACT if state == NO_CONTACT else NO_CONTACT
-    return BOTH_CONTACTS if state == FIRST_CONTACT else FIRST_CONTACT
 
 
 @njit(cache=True)
