@@ -26,21 +26,14 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import NamedTuple
+
+from bench import Row  # the runner's row type
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "configs" / "paper.yaml"
 VARY = ("k_p=0.01:10 N*mm/rad:100:log", "k_1=0.1:10 N*mm/rad:100:log")
 TARGET_S = 60.0
 SAMPLE = 500  # designs timed serially for the baseline
-
-
-class Row(NamedTuple):
-    name: str
-    measured: float
-    target: float | None
-    baseline: float | None
-    ratio: float | None
 
 
 def _spec():

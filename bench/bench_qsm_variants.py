@@ -19,23 +19,14 @@ from __future__ import annotations
 
 import statistics
 import time
-from typing import NamedTuple
 
 import numpy as np
 
-ROUNDS = 7
-MIN_SECONDS = 0.05
+from bench import MIN_SECONDS, ROUNDS, Row  # the runner's row type and timing rounds
+
 STEPS = (0.2e-3, 2e-6)  # [m]
 TARGET_RATIO = 3.0  # event+corrector at most 3x the paper QSM's cost per step (issue 6)
 TARGET_ERROR = 1e-6  # [rad] event+corrector at 0.2 mm against the exact KSM (issue 6)
-
-
-class Row(NamedTuple):
-    name: str
-    measured: float
-    target: float | None
-    baseline: float | None
-    ratio: float | None
 
 
 def _label(step: float) -> str:
