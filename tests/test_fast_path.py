@@ -141,3 +141,81 @@ def test_batch_rejects_mismatched_shapes_and_reports_non_convergence():
     assert list(out.status) == [ksm.OK, ksm.NOT_CONVERGED]
     with pytest.raises(EquilibriumNotFound):
         batch.solve(bad, [0.02], [[0.8, 1.5]])
+
+
+# --------------------------------------------------------------------------
+# The shortcuts the kernels take for speed give the direct evaluation's numbers
+# --------------------------------------------------------------------------
+def test_workspace_test_on_the_diagonal_equals_the_angle_bounds(designs):
+    """``in_four_bar_workspace`` (r_min < r < r_max, 0 < th_1 < pi) is lo < th_1 < hi."""
+    from core.model.qg2011 import diagonal_length, in_four_bar_workspace
+
+    for p in designs.values():
+        lo, hi = four_bar_workspace(p)
+        th = np.concatenate([np.linspace(-4.0, 7.0, 2001), [lo - 1e-9, lo + 1e-9, hi - 1e-9, hi + 1e-9]])
+        got = [in_four_bar_workspace(t, diagonal_length(t, p), p) for t in th]
+        assert got == [bool(lo < t < hi) for t in th]
+        assert sum(got) > 100
+
+
+def test_rotated_sines_and_stored_frame_cosines_equal_direct_evaluation(designs):
+    """Eq. (14)'s angles from the stored cos/sin of gamma - alpha and beta, the frame
+    cos/sin kept by ``fill_kinematics`` and its chain-rule G equal the direct forms."""
+    from core.model.design import I_ALPHA, I_BETA, I_GAMMA
+    from core.model.qg2011 import _actuator_angles, four_bar, four_bar_jacobian
+    from core.model.statics import prepared_workspace
+
+    for p in designs.values():
+        lo, hi = four_bar_workspace(p)
+        for th_p in np.linspace(0.3, 1.6, 7):
+            for th_1 in np.linspace(lo + 1e-3, hi - 1e-3, 7):
+                tp, t1 = th_p - p[I_ALPHA] + p[I_GAMMA], th_1 - p[I_BETA]
+                direct = (np.cos(tp), np.sin(tp), np.cos(t1), np.sin(t1), np.cos(tp - t1), np.sin(tp - t1))
+                np.testing.assert_allclose(_actuator_angles(th_p, th_1, p), direct, rtol=0, atol=1e-15)
+                ws = prepared_workspace(th_p, th_1, p, 2, 0.03)
+                frame, frame_cs = ws[9], ws[21]
+                np.testing.assert_allclose(frame_cs, np.c_[np.cos(frame), np.sin(frame)], rtol=0, atol=1e-15)
+                th_2, th_3, _ = four_bar(th_1, p)
+                # 1e-10: 1e-3 rad from the workspace ends G is ~40 and both forms lose digits.
+                np.testing.assert_allclose(ws[1][:, 1], four_bar_jacobian(th_1, th_2, th_3, p), rtol=1e-10)
+
+
+@pytest.mark.parametrize("mechanism", MECHANISMS)
+def test_predictor_with_newtons_last_stiffness_is_as_good_as_the_exact_tangent(mechanism, reference):
+    """The sweep's predictor reuses the K_M of Newton's last iterate. Along each
+    mechanism's sweep, done as the sweep does it (exact predictor to point k,
+    Newton, then predict point k+1), the reused-K guess is within twice the exact
+    tangent's distance to the next equilibrium, and Newton needs as many iterations
+    from it; the sweep's equilibria meet the tolerance."""
+    from core.model.mechanism import fill_kinematics, fill_springs, new_workspace
+
+    p = reference[mechanism].design
+    rows = reference[mechanism].grid_only().rows
+    compared, iterations = 0, {"reused": 0, "exact": 0}
+    for r0, r1, r2 in zip(rows[:-2], rows[1:-1], rows[2:]):
+        state, l_q = int(r0[ksm.C_STATE]), r0[ksm.C_LQ]
+        if not int(r1[ksm.C_STATE]) == int(r2[ksm.C_STATE]) == state or r2[ksm.C_LQ] != l_q:
+            continue
+        ws, S, psi = new_workspace(), np.zeros(2), np.zeros(2)
+        fill_springs(p, state, ws)
+        assert fill_kinematics(r0[ksm.C_THP], r0[ksm.C_TH1], p, l_q, ws)
+        ksm._predict(r0[[ksm.C_THP, ksm.C_TH1]], r0[ksm.C_RHO0], r1[ksm.C_RHO0], p, l_q, ws, psi, ksm.KINEMATICS)
+        status, it, _ = ksm.newton(psi, r1[ksm.C_RHO0], p, l_q, ws, S)
+        assert status == ksm.OK
+        if it == 0:
+            continue  # no K_M left to reuse: the sweep computes it afresh
+        guesses = {"reused": np.zeros(2), "exact": np.zeros(2)}
+        ksm._predict(psi, r1[ksm.C_RHO0], r2[ksm.C_RHO0], p, l_q, ws, guesses["reused"], ksm.KINEMATICS_AND_K)
+        ksm._predict(psi, r1[ksm.C_RHO0], r2[ksm.C_RHO0], p, l_q, ws, guesses["exact"], ksm.KINEMATICS)
+        target = r2[[ksm.C_THP, ksm.C_TH1]]
+        err = {k: np.max(np.abs(g - target)) for k, g in guesses.items()}
+        assert err["reused"] <= 2.0 * err["exact"] + 1e-12, (r1[ksm.C_RHO0], err)
+        for kind, guess in guesses.items():
+            status, it, _ = ksm.newton(guess, r2[ksm.C_RHO0], p, l_q, ws, S)
+            assert status == ksm.OK
+            iterations[kind] += it
+        compared += 1
+    assert compared > 50
+    assert iterations["reused"] == iterations["exact"]
+    tol = ksm.RESIDUAL_TOL * p[I_KRHO] * rows[:, ksm.C_RHO0] * p[ksm.I_L]
+    assert np.all(rows[:, ksm.C_RES] <= tol)

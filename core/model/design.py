@@ -24,7 +24,11 @@ I_XPC, I_YPC, I_XQC, I_YQC = range(23, 27)  # contact points p_c, q_c [m]
 N_PRIMARY = 27
 # --- derived constants (filled by ``complete``) ------------------------------
 I_A, I_D, I_L, I_R1, I_ALPHA, I_BETA, I_GAMMA, I_M, I_LP, I_THPC = range(27, 37)
-N_PARAMS = 37
+# cos and sin of the constant offsets of Eq. (14)'s angles, th'_p = th_p + (gamma - alpha)
+# and th'_1 = th_1 - beta: the kernels rotate cos/sin of th_p, th_1 by them
+# instead of evaluating four more cos/sin per configuration.
+I_COS_GA, I_SIN_GA, I_COS_B, I_SIN_B = range(37, 41)
+N_PARAMS = 41
 
 
 @dataclass(frozen=True)
@@ -92,7 +96,8 @@ def complete(p: np.ndarray) -> None:
     a = sqrt(h^2 + g^2), d = d_1 + d_2 (Sect. 3.2.1); l = sqrt(l_x^2 + l_y^2),
     r_1 = sqrt(e^2 + g^2), alpha = atan(g/e), beta = pi - alpha - atan(g/h),
     gamma = pi/2 - atan(l_x/l_y) (Sect. 3.2.2); m = h + e, l_p = |p_c|,
-    th_pc = atan2(y_pc, x_pc) (Sect. 3.2.3). Lengths [m], angles [rad].
+    th_pc = atan2(y_pc, x_pc) (Sect. 3.2.3); cos and sin of gamma - alpha and of
+    beta. Lengths [m], angles [rad].
     """
     p[I_A] = math.hypot(p[I_H], p[I_G])
     p[I_D] = p[I_D1] + p[I_D2]
@@ -104,6 +109,8 @@ def complete(p: np.ndarray) -> None:
     p[I_M] = p[I_H] + p[I_E]
     p[I_LP] = math.hypot(p[I_XPC], p[I_YPC])
     p[I_THPC] = math.atan2(p[I_YPC], p[I_XPC])
+    p[I_COS_GA], p[I_SIN_GA] = math.cos(p[I_GAMMA] - p[I_ALPHA]), math.sin(p[I_GAMMA] - p[I_ALPHA])
+    p[I_COS_B], p[I_SIN_B] = math.cos(p[I_BETA]), math.sin(p[I_BETA])
 
 
 def paper_design(mechanism: str = "a") -> FingerDesign:

@@ -28,7 +28,7 @@ from .mechanism import (
     fill_springs, four_bar_workspace, frozen_l_q, new_workspace, state_after,
 )
 from .statics import borrowed, residual_into
-from .stiffness import stiffness_into, transmission_from_workspace
+from .stiffness import stiffness_into, transmission_from_stiffness, transmission_from_workspace
 
 OK, NOT_CONVERGED, OUT_OF_WORKSPACE = 0, 1, 2
 RESIDUAL_TOL = 1e-10  # |S|_inf relative to the torque scale k_rho * rho0 * l
@@ -123,19 +123,32 @@ def polish(psi, rho0, p, l_q, ws, S):
     residual_into(psi, rho0, ws, S)
 
 
+# What the workspace holds at the point a continuation starts from (``ready``).
+EMPTY, KINEMATICS, KINEMATICS_AND_K = 0, 1, 2
+
+
 @njit(cache=True, inline='always')
-def _predict(psi_from, rho0_from, rho0_to, p, l_q, ws, out, filled):
+def _predict(psi_from, rho0_from, rho0_to, p, l_q, ws, out, ready):
     """Tangent predictor out = psi_from + T (rho0_to - rho0_from) (falls back to psi_from).
 
-    ``filled``: the kinematics in ``ws`` are already those at psi_from (and l_q).
+    ``ready``: what ``ws`` holds at psi_from. KINEMATICS spares one fill;
+    KINEMATICS_AND_K also reuses the K_M that Newton left in the scratch, the
+    one of its last iterate, which differs from psi_from by Newton's last step.
+    That saves one K_M per point (about a fifth of a sweep's time). The guess
+    is then within twice the exact tangent's distance to the next equilibrium,
+    and Newton needs as many iterations from it on the paper's sweeps (both
+    tested); the equilibria themselves are Newton's, to the same tolerance.
     """
     out[0], out[1] = psi_from[0], psi_from[1]
     if rho0_to == rho0_from:
         return
-    if not filled and not fill_kinematics(psi_from[0], psi_from[1], p, l_q, ws):
+    if ready == EMPTY and not fill_kinematics(psi_from[0], psi_from[1], p, l_q, ws):
         return
     T = ws[19][1]  # W_VEC row 1
-    transmission_from_workspace(rho0_from, ws, T)
+    if ready == KINEMATICS_AND_K:
+        transmission_from_stiffness(ws[18][5], ws, T)  # W_KTERMS: K_M is term 5
+    else:
+        transmission_from_workspace(rho0_from, ws, T)
     if math.isfinite(T[0]) and math.isfinite(T[1]):
         out[0] += T[0] * (rho0_to - rho0_from)
         out[1] += T[1] * (rho0_to - rho0_from)
@@ -149,24 +162,32 @@ def solve_from(psi_from, rho0_from, rho0_to, p, l_q, ws, S, psi_out):
     the rho0 increment (up to 2^12 sub-steps). Returns (status, iterations, |S|).
     On success ``ws`` holds the kinematics at psi_out.
     """
-    return _solve_from(psi_from, rho0_from, rho0_to, p, l_q, ws, S, psi_out, False)
+    status, total, norm, _ = _solve_from(psi_from, rho0_from, rho0_to, p, l_q, ws, S, psi_out, EMPTY)
+    return status, total, norm
+
+
+@njit(cache=True, inline='always')
+def _after(it):
+    """What ``ws`` holds after a successful ``newton`` of ``it`` iterations (see ``_predict``)."""
+    return KINEMATICS_AND_K if it > 0 else KINEMATICS
 
 
 @njit(cache=True)
-def _solve_from(psi_from, rho0_from, rho0_to, p, l_q, ws, S, psi_out, filled):
-    """``solve_from``; ``filled``: ``ws`` already holds the kinematics at psi_from (saves one fill)."""
+def _solve_from(psi_from, rho0_from, rho0_to, p, l_q, ws, S, psi_out, ready):
+    """``solve_from``; ``ready``: what ``ws`` holds at psi_from (EMPTY, KINEMATICS or
+    KINEMATICS_AND_K). Returns (status, iterations, |S|, what ``ws`` holds at psi_out)."""
     tmp, cur = ws[19][2], ws[19][3]  # W_VEC rows 2, 3
     total = 0
     for guess_kind in range(2):
         if guess_kind == 0:
-            _predict(psi_from, rho0_from, rho0_to, p, l_q, ws, tmp, filled)
+            _predict(psi_from, rho0_from, rho0_to, p, l_q, ws, tmp, ready)
         else:
             tmp[0], tmp[1] = psi_from[0], psi_from[1]
         status, it, norm = newton(tmp, rho0_to, p, l_q, ws, S)
         total += it
         if status == OK:
             psi_out[0], psi_out[1] = tmp[0], tmp[1]
-            return OK, total, norm
+            return OK, total, norm, _after(it)
     # Sub-stepping: march from rho0_from in n equal increments.
     n = 2
     while n <= 4096:
@@ -175,7 +196,8 @@ def _solve_from(psi_from, rho0_from, rho0_to, p, l_q, ws, S, psi_out, filled):
         for j in range(1, n + 1):
             r_prev = rho0_from + (rho0_to - rho0_from) * (j - 1) / n
             r_next = rho0_from + (rho0_to - rho0_from) * j / n
-            _predict(cur, r_prev, r_next, p, l_q, ws, tmp, j > 1)  # filled by the last sub-step
+            # After the first sub-step ws holds the last one's kinematics (and K_M if it iterated).
+            _predict(cur, r_prev, r_next, p, l_q, ws, tmp, EMPTY if j == 1 else _after(it))
             status, it, norm = newton(tmp, r_next, p, l_q, ws, S)
             total += it
             if status != OK:
@@ -184,11 +206,11 @@ def _solve_from(psi_from, rho0_from, rho0_to, p, l_q, ws, S, psi_out, filled):
             cur[0], cur[1] = tmp[0], tmp[1]
         if ok:
             psi_out[0], psi_out[1] = cur[0], cur[1]
-            return OK, total, norm
+            return OK, total, norm, _after(it)
         if status == OUT_OF_WORKSPACE:
-            return status, total, norm
+            return status, total, norm, EMPTY
         n *= 4
-    return status, total, norm
+    return status, total, norm, EMPTY
 
 
 @njit(cache=True)
@@ -277,12 +299,12 @@ def _sweep(rho0s, p, psi_start, state0, l_q0, exact, out, ws, vecs):
     # Start from the equilibrium at the unloaded actuator length rho(psi_start),
     # then continue in rho0 to the first grid point.
     prev_rho0 = ws[3][0]
-    status, _, _ = newton(prev, prev_rho0, p, l_q, ws, S)
+    status, it, _ = newton(prev, prev_rho0, p, l_q, ws, S)
     if status != OK:
         prev[0], prev[1] = psi_start[0], psi_start[1]
-    # ``filled``: ws holds the kinematics at prev (true after each successful solve),
-    # which spares the predictor one evaluation per point.
-    filled = status == OK
+    # ``ready``: what ws holds at prev (see ``_predict``); after each successful
+    # solve its kinematics and usually K_M, which spares the predictor a fill and a K_M.
+    ready = _after(it) if status == OK else EMPTY
     row = 0
     max_rows = out.shape[0]
     for k in range(rho0s.shape[0]):
@@ -294,9 +316,9 @@ def _sweep(rho0s, p, psi_start, state0, l_q0, exact, out, ws, vecs):
                     l_q = frozen_l_q(prev[0], prev[1], p)
                 state = new_state
                 fill_springs(p, state, ws)
-                filled = False  # l_q may have changed
+                ready = EMPTY  # l_q and the springs may have changed
         if not exact:
-            status, iters, res = _solve_from(prev, prev_rho0, r0, p, l_q, ws, S, psi, filled)
+            status, iters, res, ready = _solve_from(prev, prev_rho0, r0, p, l_q, ws, S, psi, ready)
             if status != OK:
                 return row, status, k, r0
         else:
@@ -307,9 +329,9 @@ def _sweep(rho0s, p, psi_start, state0, l_q0, exact, out, ws, vecs):
             events = 0
             cause = OK  # why the first attempt towards r0 failed
             while True:
-                status, iters, res = _solve_from(prev, prev_rho0, target, p, l_q, ws, S, psi, filled)
+                status, iters, res, ready = _solve_from(prev, prev_rho0, target, p, l_q, ws, S, psi, ready)
                 if status != OK:
-                    filled = False
+                    ready = EMPTY
                     if cause == OK:
                         cause = status
                     if abs(target - prev_rho0) <= MIN_SUBSTEP:
@@ -332,7 +354,8 @@ def _sweep(rho0s, p, psi_start, state0, l_q0, exact, out, ws, vecs):
                     if state == BOTH_CONTACTS:
                         l_q = frozen_l_q(ev[0], ev[1], p)
                     fill_springs(p, state, ws)
-                    filled = fill_kinematics(ev[0], ev[1], p, l_q, ws)
+                    # The springs changed: K_M must be computed afresh.
+                    ready = KINEMATICS if fill_kinematics(ev[0], ev[1], p, l_q, ws) else EMPTY
                     residual_into(ev, ev_rho0, ws, S)
                     if row < max_rows:
                         _write_row(out, row, ev_rho0, ev, state, l_q, 1.0, it, _max_abs(S))
@@ -345,9 +368,7 @@ def _sweep(rho0s, p, psi_start, state0, l_q0, exact, out, ws, vecs):
                     break
                 prev[0], prev[1] = psi[0], psi[1]
                 prev_rho0 = target
-                filled = True
                 target = r0
-        filled = True
         if row < max_rows:
             _write_row(out, row, r0, psi, state, l_q, 0.0, iters, res)
         row += 1

@@ -24,9 +24,10 @@ import numpy as np
 from numba import njit
 
 from .design import (
-    I_A, I_ALPHA, I_B, I_BETA, I_C, I_D, I_D1, I_E, I_G, I_GAMMA, I_K1, I_K2,
+    I_A, I_B, I_C, I_D, I_D1, I_E, I_G, I_K1, I_K2,
     I_K3, I_K4, I_KCP, I_KCQ, I_KP, I_KRHO, I_L, I_LP, I_M, I_PHI, I_R1, I_TH10,
     I_TH20, I_TH30, I_TH40, I_THP0, I_THPC, I_XPC, I_XQC, I_YPC, I_YQC,
+    I_COS_B, I_COS_GA, I_SIN_B, I_SIN_GA,
 )
 
 N_PSI = 2  # generalized coordinates psi = (th_p, th_1)
@@ -43,6 +44,10 @@ W_KPSI, W_PSI0, W_KLAM, W_LAM0, W_KACT, W_KCON, W_ANCHOR = range(11, 18)
 # Solver scratch, sized by N_PSI and N_CONTACT only: the solvers write here so
 # that a Newton iteration or a QSM step allocates nothing.
 W_KTERMS, W_VEC, W_CSYS = range(18, 21)
+# Appended after the scratch so the indices above stay put: cos and sin of each
+# frame angle, computed by ``fill_kinematics`` anyway, so that the contact terms
+# of S, K_M and Eq. 22 do not evaluate them again.
+W_FRAME_CS = 21
 N_KTERMS = 6  # K_psi, K_l, K_rho, K_Et, K_En, K_M (stiffness.stiffness_terms_into)
 N_VEC = 5  # scratch vectors of length N_PSI (see ``new_workspace``)
 
@@ -74,18 +79,24 @@ def four_bar_workspace(p):
     return lo, hi
 
 
+@njit(cache=True, inline='always')
+def _four_bar_cosines(r, p):
+    """Cosines of the five triangle angles of Eq. (12) at diagonal r:
+    th_2 = acos(u_A) + acos(u_B), th_3 = acos(u_C), th_4 = acos(u_D) + acos(u_E)."""
+    a, b, c, d = p[I_A], p[I_B], p[I_C], p[I_D]
+    return ((r * r + a * a - d * d) / (2 * a * r), (b * b + r * r - c * c) / (2 * b * r),
+            (b * b + c * c - r * r) / (2 * b * c),
+            (r * r + c * c - b * b) / (2 * c * r), (d * d + r * r - a * a) / (2 * d * r))
+
+
 @njit(cache=True)
 def four_bar(th_1, p):
     """Dependent angles (th_2, th_3, th_4) [rad] of the four-bar, Eq. (12).
 
     Valid inside ``four_bar_workspace``; NaN outside (acos of |x| > 1).
     """
-    a, b, c, d = p[I_A], p[I_B], p[I_C], p[I_D]
-    r = diagonal_length(th_1, p)
-    th_2 = math.acos((r * r + a * a - d * d) / (2 * a * r)) + math.acos((b * b + r * r - c * c) / (2 * b * r))
-    th_3 = math.acos((b * b + c * c - r * r) / (2 * b * c))
-    th_4 = math.acos((r * r + c * c - b * b) / (2 * c * r)) + math.acos((d * d + r * r - a * a) / (2 * d * r))
-    return th_2, th_3, th_4
+    uA, uB, uC, uD, uE = _four_bar_cosines(diagonal_length(th_1, p), p)
+    return math.acos(uA) + math.acos(uB), math.acos(uC), math.acos(uD) + math.acos(uE)
 
 
 @njit(cache=True)
@@ -155,29 +166,55 @@ def _ratio_terms(r, dr, ddr, X, K):
     return u, u_r * dr, u_rr * dr * dr + u_r * ddr
 
 
+@njit(cache=True, inline='always', error_model="numpy")
+def _four_bar_closed_form(c1, s1, p):
+    """Eq. (12) and its first and second th_1-derivatives from cos, sin th_1, sharing one diagonal r.
+
+    Returns (r [m], (th_2, th_3, th_4) [rad], first [1], second [1/rad]); the
+    angles are ``four_bar``'s to the bit. Derivatives by the chain rule through
+    r(th_1) (see ``four_bar_derivatives``).
+    """
+    a, b, c, d = p[I_A], p[I_B], p[I_C], p[I_D]
+    r = math.sqrt(a * a + d * d - 2.0 * a * d * c1)
+    dr = a * d * s1 / r
+    ddr = (a * d * c1 - dr * dr) / r
+    uA, uB, uC, uD, uE = _four_bar_cosines(r, p)
+    dA = _ratio_terms(r, dr, ddr, a, a * a - d * d)
+    dB = _ratio_terms(r, dr, ddr, b, b * b - c * c)
+    dD = _ratio_terms(r, dr, ddr, c, c * c - b * b)
+    dE = _ratio_terms(r, dr, ddr, d, d * d - a * a)
+    A1, A2 = _acos_chain(uA, dA[1], dA[2])
+    B1, B2 = _acos_chain(uB, dB[1], dB[2])
+    C1, C2 = _acos_chain(uC, -r * dr / (b * c), -(dr * dr + r * ddr) / (b * c))
+    D1, D2 = _acos_chain(uD, dD[1], dD[2])
+    E1, E2 = _acos_chain(uE, dE[1], dE[2])
+    angles = (math.acos(uA) + math.acos(uB), math.acos(uC), math.acos(uD) + math.acos(uE))
+    return r, angles, (A1 + B1, C1, D1 + E1), (A2 + B2, C2, D2 + E2)
+
+
 @njit(cache=True)
 def four_bar_derivatives(th_1, p):
     """First and second derivatives of (th_2, th_3, th_4) w.r.t. th_1 [1, 1/rad].
 
     Obtained by the chain rule on the closed form Eq. (12) through the diagonal
-    r(th_1); the first derivatives equal Eq. (13)'s G (tested). The second
+    r(th_1); the first derivatives equal Eq. (13)'s G (tested), and are what
+    ``fill_kinematics`` uses for G (they share the square roots of the
+    closed form, where Eq. 13 needs six more sines and cosines). The second
     derivatives feed K_l (Eq. 23) and the Jacobian of x_q.
     """
+    _, _, first, second = _four_bar_closed_form(math.cos(th_1), math.sin(th_1), p)
+    return first, second
+
+
+@njit(cache=True, inline='always')
+def in_four_bar_workspace(th_1, r, p):
+    """Whether th_1 [rad], with diagonal r = r(th_1) [m], is inside ``four_bar_workspace``.
+
+    The same test without its two acos: r(th_1) increases on (0, pi), so
+    th_1_min < th_1 < th_1_max there is r_min < r < r_max.
+    """
     a, b, c, d = p[I_A], p[I_B], p[I_C], p[I_D]
-    r = diagonal_length(th_1, p)
-    dr = a * d * math.sin(th_1) / r
-    ddr = (a * d * math.cos(th_1) - dr * dr) / r
-    uA = _ratio_terms(r, dr, ddr, a, a * a - d * d)
-    uB = _ratio_terms(r, dr, ddr, b, b * b - c * c)
-    uD = _ratio_terms(r, dr, ddr, c, c * c - b * b)
-    uE = _ratio_terms(r, dr, ddr, d, d * d - a * a)
-    uC = ((b * b + c * c - r * r) / (2 * b * c), -r * dr / (b * c), -(dr * dr + r * ddr) / (b * c))
-    A1, A2 = _acos_chain(uA[0], uA[1], uA[2])
-    B1, B2 = _acos_chain(uB[0], uB[1], uB[2])
-    C1, C2 = _acos_chain(uC[0], uC[1], uC[2])
-    D1, D2 = _acos_chain(uD[0], uD[1], uD[2])
-    E1, E2 = _acos_chain(uE[0], uE[1], uE[2])
-    return (A1 + B1, C1, D1 + E1), (A2 + B2, C2, D2 + E2)
+    return 0.0 < th_1 < math.pi and max(abs(c - b), abs(a - d)) < r < min(b + c, a + d)
 
 
 @njit(cache=True)
@@ -189,12 +226,21 @@ def distal_angle(th_2, p):
 # --------------------------------------------------------------------------
 # Actuation loop (Sect. 3.2.2)
 # --------------------------------------------------------------------------
+@njit(cache=True, inline='always')
+def _actuator_angles_from(c_p, s_p, c_1, s_1, p):
+    """``_actuator_angles`` from cos, sin of th_p and th_1, rotated by the constant
+    offsets (cos, sin of gamma - alpha and beta are in ``p``)."""
+    cp = c_p * p[I_COS_GA] - s_p * p[I_SIN_GA]  # th'_p = th_p + (gamma - alpha)
+    sp = s_p * p[I_COS_GA] + c_p * p[I_SIN_GA]
+    c1 = c_1 * p[I_COS_B] + s_1 * p[I_SIN_B]  # th'_1 = th_1 - beta
+    s1 = s_1 * p[I_COS_B] - c_1 * p[I_SIN_B]
+    return cp, sp, c1, s1, cp * c1 + sp * s1, sp * c1 - cp * s1
+
+
 @njit(cache=True)
 def _actuator_angles(th_p, th_1, p):
     """cos and sin of th'_p = th_p - alpha + gamma, th'_1 = th_1 - beta and th'_p - th'_1 (Eq. 14)."""
-    tp = th_p - p[I_ALPHA] + p[I_GAMMA]  # th'_p
-    t1 = th_1 - p[I_BETA]  # th'_1
-    return math.cos(tp), math.sin(tp), math.cos(t1), math.sin(t1), math.cos(tp - t1), math.sin(tp - t1)
+    return _actuator_angles_from(math.cos(th_p), math.sin(th_p), math.cos(th_1), math.sin(th_1), p)
 
 
 @njit(cache=True)
@@ -412,7 +458,7 @@ _WS_SIZES = (
     N_LAM, N_LAM * N_PSI, N_LAM * N_PSI * N_PSI, N_ACT, N_ACT * N_PSI, N_ACT * N_PSI * N_PSI,
     N_CONTACT * 2, N_CONTACT * 2 * N_PSI, N_CONTACT * 2 * N_PSI * N_PSI, N_CONTACT, N_CONTACT * N_PSI,
     N_PSI, N_PSI, N_LAM, N_LAM, N_ACT, N_CONTACT, N_CONTACT * 2,
-    N_KTERMS * N_PSI * N_PSI, N_VEC * N_PSI, N_CONTACT * (N_CONTACT + 1),
+    N_KTERMS * N_PSI * N_PSI, N_VEC * N_PSI, N_CONTACT * (N_CONTACT + 1), N_CONTACT * 2,
 )
 _WS_OFFSETS = tuple(sum(_WS_SIZES[:k]) for k in range(len(_WS_SIZES) + 1))
 WORKSPACE_SIZE = _WS_OFFSETS[-1]
@@ -432,7 +478,8 @@ def new_workspace():
     then the solvers' scratch: K terms [N_KTERMS, N_PSI, N_PSI], vectors
     [N_VEC, N_PSI] (Newton trial point, predictor T, continuation guess,
     sub-step point, right-hand side of Eq. 22), and the augmented system of
-    Eq. 22 [N_CONTACT, N_CONTACT + 1].
+    Eq. 22 [N_CONTACT, N_CONTACT + 1]; last, frame_cs [N_CONTACT, 2] (cos and sin
+    of each frame angle).
 
     All are views of one zeroed buffer: one allocation per workspace.
     """
@@ -457,7 +504,7 @@ def workspace_views(buf):
         buf[o[11]:o[12]], buf[o[12]:o[13]], buf[o[13]:o[14]], buf[o[14]:o[15]], buf[o[15]:o[16]],
         buf[o[16]:o[17]], buf[o[17]:o[18]].reshape((N_CONTACT, 2)),
         buf[o[18]:o[19]].reshape((N_KTERMS, N_PSI, N_PSI)), buf[o[19]:o[20]].reshape((N_VEC, N_PSI)),
-        buf[o[20]:o[21]].reshape((N_CONTACT, N_CONTACT + 1)),
+        buf[o[20]:o[21]].reshape((N_CONTACT, N_CONTACT + 1)), buf[o[21]:o[22]].reshape((N_CONTACT, 2)),
     )
 
 
@@ -490,19 +537,23 @@ def fill_kinematics(th_p, th_1, p, l_q, ws):
     # Inlined, passing only the 11 kinematic arrays on: a compiled call taking
     # the whole 21-array workspace costs ~0.1 us in reference counting alone.
     return _fill_kinematics(th_p, th_1, p, l_q, ws[0], ws[1], ws[2], ws[3], ws[4], ws[5],
-                            ws[6], ws[7], ws[8], ws[9], ws[10])
+                            ws[6], ws[7], ws[8], ws[9], ws[10], ws[21])
 
 
-@njit(cache=True)
-def _fill_kinematics(th_p, th_1, p, l_q, lam, G, dG, rho, H, dH, x, J, dJ, frame, dframe):
-    """``fill_kinematics`` on the workspace's kinematic arrays (W_LAM .. W_DFRAME)."""
-    lo, hi = four_bar_workspace(p)
-    if not (lo < th_1 < hi):
+@njit(cache=True, error_model="numpy")
+def _fill_kinematics(th_p, th_1, p, l_q, lam, G, dG, rho, H, dH, x, J, dJ, frame, dframe, frame_cs):
+    """``fill_kinematics`` on the workspace's kinematic arrays (W_LAM .. W_DFRAME, W_FRAME_CS).
+
+    Speed (it runs twice per KSM point): one diagonal r serves Eq. (12), its
+    derivatives and the workspace test, and G comes from the chain rule (equal
+    to Eq. 13, tested) rather than from Eq. 13's six extra sines and cosines.
+    """
+    c1, s1 = math.cos(th_1), math.sin(th_1)
+    r, angles, g, dg = _four_bar_closed_form(c1, s1, p)
+    if not in_four_bar_workspace(th_1, r, p):
         return False
-    th_2, th_3, th_4 = four_bar(th_1, p)
+    th_2, th_3, th_4 = angles
     lam[0], lam[1], lam[2] = th_2, th_3, th_4
-    g = four_bar_jacobian(th_1, th_2, th_3, p)
-    dg = four_bar_derivatives(th_1, p)[1]
     if not (math.isfinite(g[0]) and math.isfinite(g[1]) and math.isfinite(dg[0])
             and math.isfinite(dg[1]) and math.isfinite(dg[2])):
         return False  # on the workspace boundary to round-off: the linkage is singular
@@ -510,8 +561,9 @@ def _fill_kinematics(th_p, th_1, p, l_q, lam, G, dG, rho, H, dH, x, J, dJ, frame
         G[k, 0], G[k, 1] = 0.0, g[k]
         dG[k, 0, 0], dG[k, 0, 1], dG[k, 1, 0] = 0.0, 0.0, 0.0
         dG[k, 1, 1] = dg[k]
-    # Eqs. (14)-(15) and the Hessian of rho, sharing one set of sines and cosines.
-    cp_, sp_, c1_, s1_, cd_, sd_ = _actuator_angles(th_p, th_1, p)
+    # Eqs. (14)-(15) and the Hessian of rho, from the same cos, sin of th_p and th_1.
+    cp, sp = math.cos(th_p), math.sin(th_p)
+    cp_, sp_, c1_, s1_, cd_, sd_ = _actuator_angles_from(cp, sp, c1, s1, p)
     q, q_p, q_1, q_pp, q_p1, q_11 = _actuator_terms_from(cp_, sp_, c1_, s1_, cd_, sd_, p)
     rho[0] = math.sqrt(q)
     H[0, 0], H[0, 1] = _actuator_jacobian_from(rho[0], sp_, s1_, sd_, p)
@@ -521,7 +573,6 @@ def _fill_kinematics(th_p, th_1, p, l_q, lam, G, dG, rho, H, dH, x, J, dJ, frame
     th_q = distal_angle(th_2, p)
     eta_, deta = g[0], dg[0]
     l_p, m = p[I_LP], p[I_M]
-    cp, sp = math.cos(th_p), math.sin(th_p)
     cs, ss = math.cos(th_p + th_q), math.sin(th_p + th_q)
     x[0, 0], x[0, 1], x[1, 0], x[1, 1] = _contact_points_from(cp, sp, cs, ss, p, l_q)
     J[0, 0, 0], J[0, 1, 0], J[0, 0, 1], J[0, 1, 1] = -l_p * sp, l_p * cp, 0.0, 0.0
@@ -536,5 +587,6 @@ def _fill_kinematics(th_p, th_1, p, l_q, lam, G, dG, rho, H, dH, x, J, dJ, frame
     dJ[1, 1, 1, 1] = -l_q * eta_ * eta_ * ss + l_q * deta * cs
     # Local frames, Eq. (17): tangent angle th_p (first phalanx), th_p + th_q (second).
     frame[0], frame[1] = th_p, th_p + th_q
+    frame_cs[0, 0], frame_cs[0, 1], frame_cs[1, 0], frame_cs[1, 1] = cp, sp, cs, ss
     dframe[0, 0], dframe[0, 1], dframe[1, 0], dframe[1, 1] = 1.0, 0.0, 1.0, eta_
     return True

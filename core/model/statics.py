@@ -17,8 +17,6 @@ in reference counting than these kernels' arithmetic.
 """
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from numba import njit, types
 from numba.core import cgutils
@@ -82,10 +80,10 @@ def local_contact_forces(ws, f_t, f_n):
 
     A compressive contact has f_ni < 0 (the object pushes the phalanx back).
     """
-    frame = ws[9]
-    for i in range(frame.shape[0]):
+    frame_cs = ws[21]  # W_FRAME_CS: cos, sin of the frame angles
+    for i in range(frame_cs.shape[0]):
         fx, fy = contact_force(ws, i)
-        c, s = math.cos(frame[i]), math.sin(frame[i])
+        c, s = frame_cs[i, 0], frame_cs[i, 1]
         f_t[i] = c * fx + s * fy
         f_n[i] = -s * fx + c * fy
 
@@ -208,10 +206,10 @@ def ejection_normal_forces_into(psi, rho0, ws, n_c, f_n):
     """
     rhs, A = ws[19][4], ws[20]  # W_VEC row 4, W_CSYS
     internal_generalized_forces(psi, rho0, ws, rhs)
-    J, frame = ws[7], ws[9]
+    J, frame_cs = ws[7], ws[21]  # W_FRAME_CS: cos, sin of the frame angles
     m = A.shape[1] - 1
     for i in range(n_c):
-        c, s = math.cos(frame[i]), math.sin(frame[i])
+        c, s = frame_cs[i, 0], frame_cs[i, 1]
         fx, fy = contact_force(ws, i)
         f_t = c * fx + s * fy
         for j in range(rhs.shape[0]):

@@ -16,13 +16,13 @@ with J_t, J_n the tangential / normal rows of the contact Jacobians in the
 phalanx frames (Eq. 20). Units: stiffness [N*m/rad], T [rad/m].
 
 Each term is computed once, by a ``*_into`` kernel writing into a given
-matrix; the solvers call ``stiffness_into`` / ``transmission_from_workspace``,
+matrix (inlined into ``stiffness_terms_into``: a compiled call that takes the
+22-array workspace costs more than these kernels' arithmetic); the solvers call ``stiffness_into`` / ``transmission_from_workspace``,
 which use the workspace's scratch (``ws[18]``, W_KTERMS) and allocate nothing. The
 functions returning new matrices wrap the same kernels.
 """
 from __future__ import annotations
 
-import math
 
 import numpy as np
 from numba import njit
@@ -30,7 +30,7 @@ from numba import njit
 from .statics import contact_force, prepared_workspace
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def joint_stiffness_into(ws, K):
     """K_psi = diag(k_psi) [N*m/rad] into ``K`` (Sect. 3.2.5)."""
     k_psi = ws[11]
@@ -40,7 +40,7 @@ def joint_stiffness_into(ws, K):
             K[i, j] = k_psi[i] if i == j else 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def dependent_joint_stiffness_into(ws, K):
     """K_l = G^T K_lambda G + sum_k tau_lambda,k d2 lambda_k / dpsi2 [N*m/rad] into ``K``, Eq. (23)."""
     lam, G, dG, k_lam, lam0 = ws[0], ws[1], ws[2], ws[13], ws[14]
@@ -53,7 +53,7 @@ def dependent_joint_stiffness_into(ws, K):
                 K[i, j] += k_lam[k] * G[k, i] * G[k, j] + tau * dG[k, i, j]
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def actuator_stiffness_into(rho0, ws, K):
     """K_rho = d2rho/dpsi2 tau_rho + k_rho H^T H [N*m/rad] into ``K``, Eq. (25)."""
     rho, H, dH, k_act = ws[3], ws[4], ws[5], ws[15]
@@ -64,7 +64,7 @@ def actuator_stiffness_into(rho0, ws, K):
             K[i, j] = dH[0, i, j] * tau + k_act[0] * H[0, i] * H[0, j]
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def contact_stiffness_split_into(ws, Kt, Kn):
     """(K_Et, K_En) [N*m/rad] into ``Kt``, ``Kn``: derivatives of -J_t^T f_t and -J_n^T f_n, Eq. (24).
 
@@ -73,7 +73,7 @@ def contact_stiffness_split_into(ws, Kt, Kn):
     d(-(J^T t)(t.f))/dpsi_j = -(dJ_j^T t + J^T n da_j)(t.f) - (J^T t)(n.f da_j - k_i t.J_j),
     and the same with (t, n) -> (n, -t) for the normal part.
     """
-    x, J, dJ, frame, dframe, k_con = ws[6], ws[7], ws[8], ws[9], ws[10], ws[16]
+    x, J, dJ, dframe, k_con, frame_cs = ws[6], ws[7], ws[8], ws[10], ws[16], ws[21]
     n = J.shape[2]
     Kt[:, :] = 0.0
     Kn[:, :] = 0.0
@@ -81,7 +81,7 @@ def contact_stiffness_split_into(ws, Kt, Kn):
         k = k_con[i]
         if k == 0.0:
             continue
-        c, s = math.cos(frame[i]), math.sin(frame[i])
+        c, s = frame_cs[i, 0], frame_cs[i, 1]  # cos, sin of the frame angle a_i
         fx, fy = contact_force(ws, i)
         ft, fn = c * fx + s * fy, -s * fx + c * fy
         for r in range(n):
