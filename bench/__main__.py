@@ -103,8 +103,10 @@ def _ksm_rows(p) -> list[Row]:
         Row(f"KSM exact sweep, mechanism (a), 201 points + 2 events, per equilibrium [us] "
             f"(baseline: scipy root, hybr, FD Jacobian, xtol {xtol:g}, on a plain-Python S)",
             per_point * 1e6, "<= 5; >= 100x", base * 1e6, base / per_point),
-        Row("  same, baseline scipy root on the compiled S [us]", per_point * 1e6, ">= 100x", base_c * 1e6,
-            base_c / per_point),
+        # Not the baseline (a user writes S in Python), shown for scale: how much
+        # of the ratio is the compiled S, how much the compiled Newton and predictor.
+        Row("  for scale, not a target: scipy root on this tool's compiled S [us]", per_point * 1e6, None,
+            base_c * 1e6, base_c / per_point),
     ]
 
 

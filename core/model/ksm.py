@@ -61,6 +61,9 @@ def newton(psi, rho0, p, l_q, ws, S):
     Returns (status, iterations, |S|_inf [N*m]). ``S`` is scratch; the trial
     point and K_M live in the workspace's scratch (nothing is allocated).
     """
+    # Borrowed (see ``statics.borrowed``): without it each call below inc- and
+    # decrefs every array it is given, which costs as much as a fill of the kinematics.
+    psi, p, ws, S = borrowed(psi), borrowed(p), borrowed(ws), borrowed(S)
     tol = RESIDUAL_TOL * residual_scale(p, rho0)
     if not fill_kinematics(psi[0], psi[1], p, l_q, ws):
         return OUT_OF_WORKSPACE, 0, math.inf
@@ -106,6 +109,7 @@ def polish(psi, rho0, p, l_q, ws, S):
     Newton stops at the residual tolerance, i.e. th_p good to ~1e-10 rad; the
     contact events need the equilibrium to round-off to be located to 1e-12 m.
     """
+    psi, p, ws, S = borrowed(psi), borrowed(p), borrowed(ws), borrowed(S)
     norm = _max_abs(S)
     K = stiffness_into(rho0, ws)
     det = K[0, 0] * K[1, 1] - K[0, 1] * K[1, 0]
@@ -176,6 +180,7 @@ def _after(it):
 def _solve_from(psi_from, rho0_from, rho0_to, p, l_q, ws, S, psi_out, ready):
     """``solve_from``; ``ready``: what ``ws`` holds at psi_from (EMPTY, KINEMATICS or
     KINEMATICS_AND_K). Returns (status, iterations, |S|, what ``ws`` holds at psi_out)."""
+    psi_from, p, ws, S, psi_out = borrowed(psi_from), borrowed(p), borrowed(ws), borrowed(S), borrowed(psi_out)
     tmp, cur = ws[19][2], ws[19][3]  # W_VEC rows 2, 3
     total = 0
     for guess_kind in range(2):

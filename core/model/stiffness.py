@@ -27,7 +27,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .statics import contact_force, prepared_workspace
+from .statics import borrowed, contact_force, prepared_workspace
 
 
 @njit(cache=True, inline='always')
@@ -104,16 +104,20 @@ def stiffness_terms_into(rho0, ws):
     Returns the workspace's (N_KTERMS, n, n) scratch: K_psi, K_l, K_rho, K_Et,
     K_En, K_M. Valid until the next call on ``ws``.
     """
-    terms = ws[18]  # W_KTERMS
-    joint_stiffness_into(ws, terms[0])
-    dependent_joint_stiffness_into(ws, terms[1])
-    actuator_stiffness_into(rho0, ws, terms[2])
-    contact_stiffness_split_into(ws, terms[3], terms[4])
-    n = terms.shape[1]
+    terms = ws[18]  # W_KTERMS, returned as it came (never return a borrowed view)
+    # Borrowed (see ``statics.borrowed``): the term views below are then not reference counted.
+    ws = borrowed(ws)
+    scratch = ws[18]
+    joint_stiffness_into(ws, scratch[0])
+    dependent_joint_stiffness_into(ws, scratch[1])
+    actuator_stiffness_into(rho0, ws, scratch[2])
+    contact_stiffness_split_into(ws, scratch[3], scratch[4])
+    n = scratch.shape[1]
     for i in range(n):
         for j in range(n):
             # Summed in this order so K_M is bit-for-bit K_psi + K_l + K_rho + K_Et + K_En.
-            terms[5, i, j] = terms[0, i, j] + terms[1, i, j] + terms[2, i, j] + terms[3, i, j] + terms[4, i, j]
+            scratch[5, i, j] = (scratch[0, i, j] + scratch[1, i, j] + scratch[2, i, j] + scratch[3, i, j]
+                                + scratch[4, i, j])
     return terms
 
 
