@@ -472,6 +472,22 @@ def warm_up(p: np.ndarray, variants=()) -> float:
     return time.perf_counter() - t0
 
 
+def compile_in_children(variants) -> None:
+    """Compile the kernels of a study that numba's cache lacks (the QSM ``variants``'
+    too) in child processes, the KSM's and the QSM's at once, and wait for them
+    (``core.warmup``). This process then only loads them: numba keeps the LLVM
+    modules of what a process compiles, and a cold error study that compiled its
+    own kernels peaked ~170 MB higher (574 MB). No child starts when all are cached."""
+    from core.warmup import GROUPS, start_background_compile
+
+    warmup = start_background_compile(list(variants))
+    try:
+        for group in GROUPS:
+            warmup.wait(group)
+    finally:
+        warmup.finish()
+
+
 def run_ksm(config: StudyConfig, mechanism: str, *, exact: bool = True) -> RunResult:
     """The KSM along the config's rho0 grid for one mechanism."""
     from core.model.api import ksm_sweep
@@ -827,6 +843,7 @@ def error_study(config: StudyConfig, out: str | os.PathLike, *, mechanism: str |
              "created_utc": _now(), "machine": machine}
     with OutputSession(Path(out), overwrite, study) as session:
         session.claim(files)
+        compile_in_children(canonical_variants(variants if variants is not None else [PAPER_VARIANT]))
         result = run_error_study(config, mechanism, steps, progress, variants, variant_runs)
         for run in result.runs:
             write_run(session, config, run, "error-study", machine)

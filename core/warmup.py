@@ -1,66 +1,164 @@
-"""Compile numba kernels in a second process while this one works.
+"""Compile numba kernels in short-lived child processes, not in the one that uses them.
 
-numba compiles single-threaded, and a cold ``finger report`` spends most of its
-time compiling: the KSM and derived-column kernels (~23 s here) and the QSM
-variant kernels (~20 s). This module compiles the latter in a child process on
-the other core; the kernels land in the shared on-disk cache (numba writes its
-cache files atomically), and the parent loads them when it gets there, or
-compiles them itself if the child is not done yet. Results do not depend on who
-compiled: the cache holds the same machine code.
+numba compiles single-threaded, and on an empty cache a ``finger report``
+spends most of its time compiling: the KSM, derived-column and stiffness
+kernels (the "ksm" group) and the QSM variant kernels (the "qsm" group), about
+30 s each here when both compile at once. Each group compiles in a child
+process of its own, the two at once on the machine's two cores; the kernels
+land in the shared on-disk cache (numba writes its cache files atomically) and
+the parent only loads them, waiting for a group's child before the first study
+that needs it (``core.report.build.gather``, ``core.studies.error_study``).
+
+Why children, for memory: numba keeps the LLVM modules of everything a process
+compiled for the life of that process. Compiling the KSM in the report's own
+process left it ~150 MB larger than loading the same kernels from the cache,
+and with the datasets and figures on top a cold report peaked at ~660 MB. A
+child gives that memory back when it exits. Measured on the project's 2-core
+machine (2026-12-14): in a cold report the largest process is now the parent,
+at ~430 MB as in a warm run; the children peak at ~340 MB (ksm) and ~390 MB
+(qsm); the cold report takes 45-47 s (48-49 s before). A cold
+``finger error-study``: 574 -> 410 MB, 36 s either way.
+
+A group whose kernels are all in the cache (``is_cached``) starts no child, so
+a warm run neither waits nor spends the other core on loading. Results do not
+depend on who compiled: the cache holds the same machine code, and if a child
+fails the parent compiles what it calls itself (slower and larger, same numbers).
 """
 from __future__ import annotations
 
 import subprocess
 import sys
+from dataclasses import dataclass, field
+
+#: The kernel groups, in the order the report needs them.
+GROUPS = ("ksm", "qsm")
 
 
+def _design_and_grid():
+    import numpy as np
 
-def compile_kernels(variants: list[str]) -> None:
-    """Run each kernel the report needs besides the KSM once (fills the cache).
+    from core.model.design import paper_design
 
-    The kernels are called directly from the rest configuration, so the child
-    does not compile the KSM the parent is compiling at the same time.
+    return paper_design("a").as_vector(), np.linspace(0.015, 0.02, 6)
+
+
+def compile_ksm_kernels() -> None:
+    """Run, once, each kernel the KSM studies and the report's checks call (fills the cache):
+    the exact KSM sweep with its derived columns, the stiffness terms the datasets
+    record, the variant study's polish and th_q helpers, and the small geometry
+    functions the studies and tables call from Python.
+
+    Called with the same argument types as by the report, so the cached signatures
+    are the ones it loads.
+    """
+    from core.model import api, points, qg2011
+    from core.model.ksm import C_TH1, C_THP
+    from core.model.qsm_variants import distal_angles, polished_rows
+
+    p, grid = _design_and_grid()
+    sweep = api.ksm_sweep(p, grid)  # ksm.sweep and points.evaluate
+    points.stiffness_terms_rows(sweep.rows[:2], p)
+    polished_rows(sweep.rows, p, 1)
+    distal_angles(sweep.rows, p)
+    th_p, th_1 = float(sweep.rows[0, C_THP]), float(sweep.rows[0, C_TH1])
+    qg2011.four_bar_workspace(p)
+    qg2011.four_bar(th_1, p)
+    qg2011.wrap_angle(qg2011.second_contact_angle(th_p, p))
+    qg2011.actuator_length(th_p, th_1, p)
+
+
+def compile_qsm_kernels(variants: list[str]) -> None:
+    """Run each QSM kernel of ``variants`` (the paper's always) once (fills the cache).
+
+    The kernels are called directly from the rest configuration, so this does not
+    compile the KSM the "ksm" child is compiling at the same time.
     """
     import numpy as np
 
-    from core.model import ksm, points, qsm
+    from core.model import ksm
     from core.model.api import rest_configuration
-    from core.model.design import paper_design
-    from core.model.qsm_variants import VARIANT_KERNELS, canonical_variant
 
-    p = paper_design("a").as_vector()
-    grid = np.linspace(0.015, 0.02, 6)
+    p, grid = _design_and_grid()
     psi = rest_configuration(p)
     out = np.zeros((grid.size + 32, ksm.N_ROW))
-    qsm.sweep(grid, p, psi, 0, 0.0, out)
-    points.stiffness_terms_rows(out[:2], p)
+    for kernel in qsm_kernels(variants):
+        kernel(grid, p, psi, 0, 0.0, out)
+
+
+def qsm_kernels(variants: list[str]) -> list:
+    """The QSM kernels of ``variants``, the paper's ``qsm.sweep`` first."""
+    from core.model import qsm
+    from core.model.qsm_variants import VARIANT_KERNELS, canonical_variant
+
+    kernels = [qsm.sweep]
     for variant in variants:
-        name = canonical_variant(variant)
-        if name != "paper":
-            VARIANT_KERNELS[name](grid, p, psi, 0, 0.0, out)
+        kernel = VARIANT_KERNELS[canonical_variant(variant)]
+        if kernel not in kernels:
+            kernels.append(kernel)
+    return kernels
 
 
-def start_background_compile(variants: list[str]) -> subprocess.Popen | None:
-    """Start ``compile_kernels(variants)`` in a child process (None if it cannot start).
+def group_kernels(group: str, variants: list[str]) -> list:
+    """The dispatchers whose compilation dominates ``group`` (what ``is_cached`` checks)."""
+    if group == "ksm":
+        from core.model import ksm, points
+        from core.model.qsm_variants import distal_angles, polished_rows
+        return [ksm.sweep, points.evaluate, points.stiffness_terms_rows, polished_rows, distal_angles]
+    return qsm_kernels(variants)
 
-    The child inherits NUMBA_CACHE_DIR (set by ``core/__init__.py``), so both
-    processes share one cache. Its output is discarded: it only warms the cache.
-    """
-    code = f"from core.warmup import compile_kernels; compile_kernels({list(variants)!r})"
+
+def is_cached(dispatcher) -> bool:
+    """Whether numba's on-disk cache holds machine code of ``dispatcher`` for its current
+    source and this CPU (for any signature), read from the cache's index without
+    loading anything. False when it cannot tell (numba's cache internals are not a
+    public API): the caller then compiles in a child, which is only slower."""
     try:
-        return subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.DEVNULL,
-                                stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL)
-    except OSError:
-        return None
+        cache = dispatcher._cache
+        index = cache._cache_file._load_index()  # {} if missing or made from another source
+        codegen = dispatcher.targetctx.codegen()
+        return any(key[1:] == cache._index_key(key[0], codegen)[1:] for key in index)
+    except Exception:  # noqa: BLE001 - any failure means "don't know"
+        return False
 
 
-def finish(child: subprocess.Popen | None) -> None:
-    """Reap the child (it is killed if still running: the parent no longer needs it)."""
-    if child is None:
-        return
-    if child.poll() is None:
-        child.kill()
-    child.wait()
+@dataclass
+class Warmup:
+    """The children compiling kernel groups for this process: group -> process."""
+
+    children: dict[str, subprocess.Popen] = field(default_factory=dict)
+
+    def wait(self, group: str) -> None:
+        """Block until the child compiling ``group`` (if any) exits: its kernels are then
+        in the cache (or, if it failed, this process compiles them when it calls them)."""
+        child = self.children.get(group)
+        if child is not None:
+            child.wait()
+
+    def finish(self) -> None:
+        """Reap every child (one still running is killed: the parent no longer needs it)."""
+        for child in self.children.values():
+            if child.poll() is None:
+                child.kill()
+            child.wait()
 
 
+def start_background_compile(variants: list[str], groups=GROUPS) -> Warmup:
+    """Start one child per group of ``groups`` whose kernels are not all cached.
 
+    The children inherit NUMBA_CACHE_DIR (set by ``core/__init__.py``), so they
+    share the parent's cache. Their output is discarded: they only fill the cache.
+    A child that cannot start is left out (the parent then compiles that group).
+    """
+    calls = {"ksm": "compile_ksm_kernels()", "qsm": f"compile_qsm_kernels({list(variants)!r})"}
+    warmup = Warmup()
+    for group in groups:
+        if all(is_cached(k) for k in group_kernels(group, variants)):
+            continue
+        code = f"from core.warmup import {calls[group].split('(')[0]}; {calls[group]}"
+        try:
+            warmup.children[group] = subprocess.Popen(
+                [sys.executable, "-c", code], stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL)
+        except OSError:
+            pass
+    return warmup

@@ -32,7 +32,7 @@ from typing import Callable
 import numpy as np
 
 from core.config import StudyConfig, load_config
-from core.warmup import finish, start_background_compile
+from core.warmup import start_background_compile
 from core.model.design import I_THPC
 
 Progress = Callable[[str], None]
@@ -187,17 +187,47 @@ def gather(config: StudyConfig, out_dir: Path, *, overwrite: bool = False,
     ksm_files, err_files = needed_files(config)
     fresh = reusable_files(config, out_dir)
     missing = [m for m, f in zip(config.mechanisms, ksm_files) if f not in fresh]
-    if missing:
-        studies.sweep_study(config, out_dir, mechanisms=missing, model="ksm", exact=True,
-                            overwrite=overwrite, progress=progress)
-    if any(f not in fresh for f in err_files):
-        # The page needs the variants' summary only: their per-run datasets (as large as
-        # the paper's, 10^5 rows at 0.2 um) are `finger error-study --variants`'s.
-        studies.error_study(config, out_dir, mechanism=name, overwrite=overwrite, progress=progress,
-                            variants=report_variants(config), variant_runs=False)
+    run_errors = any(f not in fresh for f in err_files)
+    # The kernels not yet cached compile in children, the KSM's and the QSM variants' at
+    # once, so that this process only loads them and stays as small as when warm
+    # (core.warmup). The checks after the studies call the KSM even when no study runs.
+    warmup = start_background_compile(report_variants(config) or [],
+                                      groups=("ksm", "qsm") if run_errors else ("ksm",))
+    try:
+        warmup.wait("ksm")
+        if missing:
+            studies.sweep_study(config, out_dir, mechanisms=missing, model="ksm", exact=True,
+                                overwrite=overwrite, progress=progress)
+        if run_errors:
+            warmup.wait("qsm")
+            # The page needs the variants' summary only: their per-run datasets (as large as
+            # the paper's, 10^5 rows at 0.2 um) are `finger error-study --variants`'s.
+            studies.error_study(config, out_dir, mechanism=name, overwrite=overwrite,
+                                progress=progress, variants=report_variants(config),
+                                variant_runs=False)
+    finally:
+        warmup.finish()
+    release_free_memory()  # the studies' arrays, before the datasets are read back
     data = read_data(config, out_dir, ksm_files, err_files, reused=set(fresh))
+    release_free_memory()  # reading Parquet leaves as much again in temporaries
     _tick(progress, "read datasets")
     return data
+
+
+def release_free_memory() -> None:
+    """Hand the heap's free memory back to the system (glibc's ``malloc_trim``; a no-op
+    elsewhere). glibc keeps freed heap blocks resident (large temporary arrays too, once
+    its mmap threshold has grown), so the figures were drawn on top of up to ~100 MB
+    that nothing used: a warm report peaked at 430-490 MB from run to run, 430 MB with
+    these two trims (~50 ms each)."""
+    import ctypes
+    import gc
+
+    gc.collect()
+    try:
+        ctypes.CDLL(None).malloc_trim(0)
+    except (OSError, AttributeError):  # not glibc
+        pass
 
 
 # The columns of the QSM runs Fig. 6 and its facts use: the 10^5-row runs are read
@@ -687,13 +717,7 @@ def build_report(config_path, out_dir, progress: Progress | None = None, *,
     """
     config = load_config(config_path)
     out_dir = Path(out_dir)
-    # The variant kernels compile on the other core while this process compiles
-    # (or loads) the KSM; on a warm cache the child only loads them.
-    child = start_background_compile(report_variants(config) or [])
-    try:
-        data = gather(config, out_dir, overwrite=overwrite, progress=progress)
-    finally:
-        finish(child)
+    data = gather(config, out_dir, overwrite=overwrite, progress=progress)
     run_checks(data)
     _tick(progress, "checks")
     final = out_dir / REPORT_DIR
