@@ -22,10 +22,16 @@ from __future__ import annotations
 import importlib
 import importlib.util
 import logging
+import os
 import sys
 import traceback
 
 import click
+
+# In finger's own process only: Arrow's buffers come from the system allocator, whose
+# freed memory ``core.report.build.release_free_memory`` hands back (mimalloc, Arrow's
+# default, keeps it): a warm report peaks ~25 MB lower. A user's own setting is kept.
+os.environ.setdefault("ARROW_DEFAULT_MEMORY_POOL", "system")
 
 from cli.options import DEFAULT_OUT, Settings
 

@@ -160,7 +160,7 @@ def run_columns(sweep, reference=None) -> dict[str, np.ndarray]:
         elif name == "contact_state":
             cols[name] = state
         else:
-            cols[name] = np.asarray(c[name]).astype(COLUMNS[name][0].to_pandas_dtype())
+            cols[name] = np.asarray(c[name]).astype(COLUMNS[name][0].to_pandas_dtype(), copy=False)
     if reference is not None:
         r = reference.columns
         if len(reference) != n or not np.array_equal(r["rho0"], c["rho0"]):

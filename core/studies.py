@@ -522,7 +522,7 @@ def run_qsm_variants(config: StudyConfig, mechanism: str, step: float,
     grid = qsm_points(config, step)
     ref, ref_wall = _model_call(config, mechanism, "ksm-exact reference", ksm_sweep, p, grid,
                                 exact=True)
-    ref = ref.grid_only()
+    ref = _kept_reference(ref.grid_only())
     runs = []
     for variant in variants:
         model = f"qsm-{variant}"
@@ -534,6 +534,19 @@ def run_qsm_variants(config: StudyConfig, mechanism: str, step: float,
         runs.append(RunResult("qsm", mechanism, model, step, sweep, wall, reference, ref_wall,
                               variant=variant))
     return runs
+
+
+# The KSM reference's columns a run uses (its dataset's ksm_* and err_* columns, its
+# iteration count); the other ~38 derived columns (~30 MB at 10^5 points) are dropped.
+REFERENCE_COLUMNS_KEPT = ("rho0", "theta_p", "theta_1", "theta_q", "rho", "contact_state", "l_q",
+                          "is_event", "newton_iterations", "residual_norm")
+
+
+def _kept_reference(ref):
+    """``ref`` (a KSM Sweep) with only ``REFERENCE_COLUMNS_KEPT``."""
+    from core.model.api import Sweep
+
+    return Sweep(ref.kind, ref.design, ref.rows, {k: ref.columns[k] for k in REFERENCE_COLUMNS_KEPT})
 
 
 def _reference_at_rows(config: StudyConfig, mechanism: str, p: np.ndarray, sweep, grid_ref):

@@ -18,7 +18,7 @@ import time
 import numpy as np
 
 from .model import ksm
-from .model.api import design_vector, ksm_sweep, qsm_grid
+from .model.api import design_vector, ksm_rows, qsm_grid
 from .model.api_variants import DEFAULT_VARIANT, canonical_variant, qsm_variant_rows
 from .model.qsm_variants import distal_angles, polished_rows
 
@@ -55,18 +55,20 @@ def run_variant_error_study(p, rho0_start: float, rho0_stop: float, steps, varia
     records = []
     for step in steps:
         grid = qsm_grid(rho0_start, rho0_stop, float(step))
-        ref = ksm_sweep(p, grid, exact=True).grid_only()
-        start = ref.rows[0]
-        ref_th_q = ref["theta_q"]
-        polished = polished_rows(ref.rows, p, POLISH_ITERATIONS)
-        ref_error = float(np.max(np.abs(polished[:, ksm.C_THP] - ref.rows[:, ksm.C_THP])))
+        # Rows only (no derived columns): at 0.2 um these are 10^5 points.
+        ref_rows = ksm_rows(p, grid, exact=True)
+        ref_rows = ref_rows[ref_rows[:, ksm.C_EVENT] == 0.0]
+        start = ref_rows[0]
+        ref_th_q = distal_angles(ref_rows, p)
+        polished = polished_rows(ref_rows, p, POLISH_ITERATIONS)
+        ref_error = float(np.max(np.abs(polished[:, ksm.C_THP] - ref_rows[:, ksm.C_THP])))
         for name in names:
             times = []
             for _ in range(max(1, int(repeats))):
                 t0 = time.perf_counter()
                 rows = qsm_variant_rows(p, grid, name, start=start)
                 times.append(time.perf_counter() - t0)
-            record = _record(name, float(step), grid, rows, ref.rows, ref_th_q, p, statistics.median(times))
+            record = _record(name, float(step), grid, rows, ref_rows, ref_th_q, p, statistics.median(times))
             record["reference_error_theta_p_rad"] = ref_error
             records.append(record)
     return records
@@ -91,7 +93,7 @@ def _record(name, step, grid, rows, ref_rows, ref_th_q, p, wall) -> dict:
 def _warm_up(p, rho0_start, rho0_stop, names) -> None:
     """Compile (or load from the cache) every kernel before anything is timed."""
     grid = np.linspace(rho0_start, rho0_start + 1e-3 * (rho0_stop - rho0_start), 3)
-    start = ksm_sweep(p, grid[:1]).rows[-1]
+    start = ksm_rows(p, grid[:1])[-1]
     for name in names:
         qsm_variant_rows(p, grid, name, start=start)
 

@@ -76,11 +76,11 @@ def _raise_for(status: int, rho0: float, p: np.ndarray, iterations=0, residual=m
     raise EquilibriumNotFound(rho0, iterations, residual)
 
 
-def ksm_sweep(design, rho0s, *, exact: bool = True, psi_start=None) -> Sweep:
-    """KSM along ``rho0s`` [m] starting open with no contact (Sect. 3.3.1).
+def ksm_rows(design, rho0s, *, exact: bool = True, psi_start=None) -> np.ndarray:
+    """The rows (``ksm.C_*`` layout) of ``ksm_sweep``, without its derived columns.
 
-    ``exact`` locates each contact event and adds it as a row; otherwise the
-    paper's end-of-step switching is used.
+    For callers that only need the angles: a 10^5-point sweep's derived columns
+    take ~40 MB more.
     """
     p = design_vector(design)
     rho0s = np.ascontiguousarray(rho0s, dtype=np.float64)
@@ -92,7 +92,17 @@ def ksm_sweep(design, rho0s, *, exact: bool = True, psi_start=None) -> Sweep:
         n, status, k, r = ksm.sweep(rho0s, p, start, NO_CONTACT, 0.0, exact, out)
     if status != ksm.OK:
         _raise_for(status, r, p)
-    return Sweep("ksm", p, out[:n].copy())
+    return out[:n].copy()
+
+
+def ksm_sweep(design, rho0s, *, exact: bool = True, psi_start=None) -> Sweep:
+    """KSM along ``rho0s`` [m] starting open with no contact (Sect. 3.3.1).
+
+    ``exact`` locates each contact event and adds it as a row; otherwise the
+    paper's end-of-step switching is used.
+    """
+    p = design_vector(design)
+    return Sweep("ksm", p, ksm_rows(p, rho0s, exact=exact, psi_start=psi_start))
 
 
 def qsm_grid(rho0_start: float, rho0_stop: float, step: float) -> np.ndarray:
