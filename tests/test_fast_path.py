@@ -219,3 +219,11 @@ def test_predictor_with_newtons_last_stiffness_is_as_good_as_the_exact_tangent(m
     assert iterations["reused"] == iterations["exact"]
     tol = ksm.RESIDUAL_TOL * p[I_KRHO] * rows[:, ksm.C_RHO0] * p[ksm.I_L]
     assert np.all(rows[:, ksm.C_RES] <= tol)
+
+
+def test_ksm_rows_are_the_sweeps_rows(reference):
+    """``api.ksm_rows`` (no derived columns, for memory) gives ``ksm_sweep``'s rows."""
+    for m in MECHANISMS:
+        for exact in (True, False):
+            expected = reference[m].rows if exact else api.ksm_sweep(paper_design(m), GRID, exact=False).rows
+            np.testing.assert_array_equal(api.ksm_rows(paper_design(m), GRID, exact=exact), expected)
