@@ -97,5 +97,6 @@ def command(config, mechanisms, model, steps, variant, switching, out, overwrite
     total = len(planned_sweep_files(cfg, mechanisms, model, steps, exact, variant))  # 2 per run
     with progress_bar(total, "sweep") as tick:
         result = sweep_study(cfg, folder, mechanisms=mechanisms, model=model, steps=steps,
-                             exact=exact, overwrite=overwrite, progress=tick, variant=variant)
+                             exact=exact, overwrite=overwrite, progress=tick, variant=variant,
+                             keep_runs=False)
     say(format_files(result.entries, folder))

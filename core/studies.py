@@ -472,17 +472,19 @@ def warm_up(p: np.ndarray, variants=()) -> float:
     return time.perf_counter() - t0
 
 
-def compile_in_children(variants) -> None:
+def compile_in_children(variants, groups=None) -> None:
     """Compile the kernels of a study that numba's cache lacks (the QSM ``variants``'
     too) in child processes, the KSM's and the QSM's at once, and wait for them
-    (``core.warmup``). This process then only loads them: numba keeps the LLVM
-    modules of what a process compiles, and a cold error study that compiled its
-    own kernels peaked ~170 MB higher (574 MB). No child starts when all are cached."""
+    (``core.warmup``; ``groups``: default all). This process then only loads them:
+    numba keeps the LLVM modules of what a process compiles, and a cold error study
+    that compiled its own kernels peaked ~170 MB higher (574 MB), a cold sweep ~100 MB
+    (501 MB in a fresh clone). No child starts when all are cached."""
     from core.warmup import GROUPS, start_background_compile
 
-    warmup = start_background_compile(list(variants))
+    groups = GROUPS if groups is None else tuple(groups)
+    warmup = start_background_compile(list(variants), groups=groups)
     try:
-        for group in GROUPS:
+        for group in groups:
             warmup.wait(group)
     finally:
         warmup.finish()
@@ -587,19 +589,27 @@ def run_sweep(config: StudyConfig, mechanisms=None, model: str = "ksm", steps=No
     ``qsm.variant``, itself "paper" by default). Raises ConfigError /
     StudyInputError (invalid input) or StudyFailed (numerical failure).
     """
+    return list(iter_sweep(config, mechanisms, model, steps, exact, progress, variant))
+
+
+def iter_sweep(config: StudyConfig, mechanisms=None, model: str = "ksm", steps=None,
+               exact: bool = True, progress: Progress | None = None, variant: str | None = None):
+    """``run_sweep``'s runs one at a time (the input is checked before the first), so
+    that a caller can write each and let it go: a QSM sweep of the paper's config holds
+    four 10^5-point runs otherwise (a warm ``finger sweep --model qsm`` peaked at 540 MB)."""
     names, steps = _plan_sweep(config, mechanisms, model, steps)
     variant = sweep_variant(config, model, variant)
-    runs = []
+    return _runs_of_sweep(config, names, model, steps, exact, progress, variant)
+
+
+def _runs_of_sweep(config, names, model, steps, exact, progress, variant):
     for name in names:
         warm_up(config.mechanisms[name].design.as_vector(), [variant] if variant else [])
-        if model == "ksm":
-            runs.append(run_ksm(config, name, exact=exact))
-            _tick(progress, runs[-1].name)
-        else:
-            for step in steps:
-                runs.append(run_qsm(config, name, step, variant))
-                _tick(progress, runs[-1].name)
-    return runs
+        for step in ([None] if model == "ksm" else steps):
+            run = run_ksm(config, name, exact=exact) if model == "ksm" else run_qsm(config, name, step, variant)
+            _tick(progress, run.name)
+            yield run
+            del run  # before the next run is computed: this frame would hold it meanwhile
 
 
 def sweep_variant(config: StudyConfig, model: str, variant: str | None) -> str | None:
@@ -807,13 +817,16 @@ def write_run(session, config: StudyConfig, run: RunResult, study: str,
 
 def sweep_study(config: StudyConfig, out: str | os.PathLike, *, mechanisms=None,
                 model: str = "ksm", steps=None, exact: bool = True, overwrite: bool = False,
-                progress: Progress | None = None, variant: str | None = None) -> StudyOutput:
+                progress: Progress | None = None, variant: str | None = None,
+                keep_runs: bool = True) -> StudyOutput:
     """``run_sweep``, then every run's Parquet + MCAP and the manifest in ``out``.
 
     Refuses (OutputExistsError) before computing if a file exists and not
     ``overwrite``; writes nothing if a run fails or is interrupted.
     ``progress`` is called twice per run: once computed, once written.
     ``variant``: the QSM variant (default: the config's ``qsm.variant``).
+    ``keep_runs`` False: each run is written as soon as it is computed and not
+    kept (the output's ``runs`` is then empty), which bounds the memory to one run.
     """
     from core.output import OutputSession
 
@@ -827,10 +840,17 @@ def sweep_study(config: StudyConfig, out: str | os.PathLike, *, mechanisms=None,
         study["variant"] = sweep_variant(config, model, variant)
     with OutputSession(Path(out), overwrite, study) as session:
         session.claim(files)
-        runs = run_sweep(config, mechanisms, model, steps, exact, progress, variant)
-        for run in runs:
+        if model == "qsm":
+            compile_in_children([study["variant"]])
+        else:
+            compile_in_children([], groups=("ksm",))
+        runs = []
+        for run in iter_sweep(config, mechanisms, model, steps, exact, progress, variant):
             write_run(session, config, run, "sweep", machine)
             _tick(progress, f"wrote {run.name}")
+            if keep_runs:
+                runs.append(run)
+            del run  # written: with keep_runs False, nothing holds it now
         study["timings"] = {"total_s": time.perf_counter() - t0}
         manifest = session.commit()
         return StudyOutput(manifest, session.entries, runs)

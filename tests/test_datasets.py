@@ -281,3 +281,19 @@ def test_docs_list_every_column_with_its_unit():
     for table in (datasets.COLUMNS, datasets.REFERENCE_COLUMNS, datasets.ERROR_COLUMNS):
         for name, (dtype, unit, _) in table.items():
             assert f"| `{name}` | {dtype} | {unit} |" in text, name
+
+
+def test_a_sweep_that_does_not_keep_its_runs_writes_the_same_tables(paper, written, tmp_path):
+    """``keep_runs=False`` (what ``finger sweep`` uses, to hold one run at a time) writes
+    the same data and returns no runs."""
+    out, _, _ = written
+    result = studies.sweep_study(paper, tmp_path, mechanisms=["a", "b"], model="qsm", steps=[2e-4, 2e-5],
+                                 keep_runs=False)
+    assert result.runs == []
+    names = sorted(e["file"] for e in result.entries if e["file"].endswith(".parquet"))
+    assert names == ["qsm_a_0.2mm.parquet", "qsm_a_20um.parquet", "qsm_b_0.2mm.parquet", "qsm_b_20um.parquet"]
+    pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / "qsm_a_0.2mm.parquet"),
+                                  pd.read_parquet(out / "qsm_a_0.2mm.parquet"))
+    kept = studies.run_sweep(paper, ["b"], "qsm", [2e-5])[0]
+    np.testing.assert_array_equal(pq.read_table(tmp_path / "qsm_b_20um.parquet")["theta_p"].to_numpy(),
+                                  kept.sweep["theta_p"])
