@@ -286,8 +286,10 @@ def cli_rows(cold_runs: int = 1, warm_runs: int = 3) -> list[Row]:
         rep = runs("report", lambda d: ["-q", "report", "-o", str(d)], warm_runs)
         rows.append(Row("finger report, paper config, warm numba cache, empty output folder [s]",
                         rep, 15.0, None, None))
-        for name, args in (("sweep", lambda d: ["-q", "sweep", str(ROOT / "configs" / "paper.yaml"), "-o", str(d)]),
-                           ("check", lambda d: ["-q", "check", str(ROOT / "configs" / "paper.yaml")])):
+        paper = str(ROOT / "configs" / "paper.yaml")
+        for name, args in (("sweep", lambda d: ["-q", "sweep", paper, "-o", str(d)]),
+                           ("sweep --model qsm", lambda d: ["-q", "sweep", paper, "--model", "qsm", "-o", str(d)]),
+                           ("check", lambda d: ["-q", "check", paper])):
             runs(name, args, 1)
         if cold_runs:
             env = dict(os.environ)
