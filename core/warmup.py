@@ -6,8 +6,9 @@ kernels (the "ksm" group) and the QSM variant kernels (the "qsm" group), about
 30 s each here when both compile at once. Each group compiles in a child
 process of its own, the two at once on the machine's two cores; the kernels
 land in the shared on-disk cache (numba writes its cache files atomically) and
-the parent only loads them, waiting for a group's child before the first study
-that needs it (``core.report.build.gather``, ``core.studies.error_study``).
+the parent only loads them, after waiting for the children
+(``core.studies.compile_in_children``, called by ``finger report``,
+``error-study`` and ``sweep`` before their studies).
 
 Why children, for memory: numba keeps the LLVM modules of everything a process
 compiled for the life of that process. Compiling the KSM in the report's own

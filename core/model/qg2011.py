@@ -58,8 +58,14 @@ N_VEC = 5  # scratch vectors of length N_PSI (see ``new_workspace``)
 @njit(cache=True)
 def diagonal_length(th_1, p):
     """Diagonal r = sqrt(a^2 + d^2 - 2 a d cos th_1) of the four-bar [m] (Sect. 3.2.1)."""
+    return _diagonal_from_cos(math.cos(th_1), p)
+
+
+@njit(cache=True, inline='always')
+def _diagonal_from_cos(c1, p):
+    """``diagonal_length`` from c1 = cos th_1."""
     a, d = p[I_A], p[I_D]
-    return math.sqrt(a * a + d * d - 2.0 * a * d * math.cos(th_1))
+    return math.sqrt(a * a + d * d - 2.0 * a * d * c1)
 
 
 @njit(cache=True)
@@ -89,6 +95,12 @@ def _four_bar_cosines(r, p):
             (r * r + c * c - b * b) / (2 * c * r), (d * d + r * r - a * a) / (2 * d * r))
 
 
+@njit(cache=True, inline='always')
+def _four_bar_angles(uA, uB, uC, uD, uE):
+    """(th_2, th_3, th_4) [rad] from ``_four_bar_cosines``, Eq. (12)."""
+    return math.acos(uA) + math.acos(uB), math.acos(uC), math.acos(uD) + math.acos(uE)
+
+
 @njit(cache=True)
 def four_bar(th_1, p):
     """Dependent angles (th_2, th_3, th_4) [rad] of the four-bar, Eq. (12).
@@ -96,7 +108,7 @@ def four_bar(th_1, p):
     Valid inside ``four_bar_workspace``; NaN outside (acos of |x| > 1).
     """
     uA, uB, uC, uD, uE = _four_bar_cosines(diagonal_length(th_1, p), p)
-    return math.acos(uA) + math.acos(uB), math.acos(uC), math.acos(uD) + math.acos(uE)
+    return _four_bar_angles(uA, uB, uC, uD, uE)
 
 
 @njit(cache=True)
@@ -175,7 +187,7 @@ def _four_bar_closed_form(c1, s1, p):
     r(th_1) (see ``four_bar_derivatives``).
     """
     a, b, c, d = p[I_A], p[I_B], p[I_C], p[I_D]
-    r = math.sqrt(a * a + d * d - 2.0 * a * d * c1)
+    r = _diagonal_from_cos(c1, p)
     dr = a * d * s1 / r
     ddr = (a * d * c1 - dr * dr) / r
     uA, uB, uC, uD, uE = _four_bar_cosines(r, p)
@@ -188,8 +200,7 @@ def _four_bar_closed_form(c1, s1, p):
     C1, C2 = _acos_chain(uC, -r * dr / (b * c), -(dr * dr + r * ddr) / (b * c))
     D1, D2 = _acos_chain(uD, dD[1], dD[2])
     E1, E2 = _acos_chain(uE, dE[1], dE[2])
-    angles = (math.acos(uA) + math.acos(uB), math.acos(uC), math.acos(uD) + math.acos(uE))
-    return r, angles, (A1 + B1, C1, D1 + E1), (A2 + B2, C2, D2 + E2)
+    return r, _four_bar_angles(uA, uB, uC, uD, uE), (A1 + B1, C1, D1 + E1), (A2 + B2, C2, D2 + E2)
 
 
 @njit(cache=True)
@@ -534,8 +545,8 @@ def fill_kinematics(th_p, th_1, p, l_q, ws):
     Returns False (and fills nothing) when th_1 is outside the four-bar
     workspace, where Eq. (12) has no solution.
     """
-    # Inlined, passing only the 11 kinematic arrays on: a compiled call taking
-    # the whole 21-array workspace costs ~0.1 us in reference counting alone.
+    # Inlined, passing only the 12 kinematic arrays on: a compiled call taking
+    # the whole 22-array workspace costs ~0.1 us in reference counting alone.
     return _fill_kinematics(th_p, th_1, p, l_q, ws[0], ws[1], ws[2], ws[3], ws[4], ws[5],
                             ws[6], ws[7], ws[8], ws[9], ws[10], ws[21])
 
@@ -547,6 +558,8 @@ def _fill_kinematics(th_p, th_1, p, l_q, lam, G, dG, rho, H, dH, x, J, dJ, frame
     Speed (it runs twice per KSM point): one diagonal r serves Eq. (12), its
     derivatives and the workspace test, and G comes from the chain rule (equal
     to Eq. 13, tested) rather than from Eq. 13's six extra sines and cosines.
+    The closed form is evaluated before the workspace test (it gives r), hence
+    ``error_model="numpy"``: outside, a division by zero is an inf, not an exception.
     """
     c1, s1 = math.cos(th_1), math.sin(th_1)
     r, angles, g, dg = _four_bar_closed_form(c1, s1, p)

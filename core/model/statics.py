@@ -12,7 +12,7 @@ forces [N], V [J], angles [rad], lengths [m].
 
 Speed: the kernels write into the workspace and allocate nothing; the small
 ones on the hot path are ``inline='always'`` and the loops pass ``borrowed``
-workspaces, because a compiled call taking the 21-array workspace costs more
+workspaces, because a compiled call taking the 22-array workspace costs more
 in reference counting than these kernels' arithmetic.
 """
 from __future__ import annotations
@@ -42,7 +42,7 @@ def borrowed(typingctx, arrays):
 
     Numba increfs and decrefs every array of every argument at each call of a
     compiled function (two atomic operations per array); with the workspace's
-    21 arrays that costs more than the arithmetic of a Newton iteration or a
+    22 arrays that costs more than the arithmetic of a Newton iteration or a
     QSM step. The hot loops therefore pass borrowed views to their callees.
     Rule: only borrow what the caller keeps alive for the whole call, i.e. a
     function's own arguments, and never return a borrowed view.

@@ -16,13 +16,11 @@ with J_t, J_n the tangential / normal rows of the contact Jacobians in the
 phalanx frames (Eq. 20). Units: stiffness [N*m/rad], T [rad/m].
 
 Each term is computed once, by a ``*_into`` kernel writing into a given
-matrix (inlined into ``stiffness_terms_into``: a compiled call that takes the
-22-array workspace costs more than these kernels' arithmetic); the solvers call ``stiffness_into`` / ``transmission_from_workspace``,
+matrix; the solvers call ``stiffness_into`` / ``transmission_from_workspace``,
 which use the workspace's scratch (``ws[18]``, W_KTERMS) and allocate nothing. The
 functions returning new matrices wrap the same kernels.
 """
 from __future__ import annotations
-
 
 import numpy as np
 from numba import njit
@@ -30,7 +28,7 @@ from numba import njit
 from .statics import borrowed, contact_force, prepared_workspace
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True)
 def joint_stiffness_into(ws, K):
     """K_psi = diag(k_psi) [N*m/rad] into ``K`` (Sect. 3.2.5)."""
     k_psi = ws[11]
@@ -40,7 +38,7 @@ def joint_stiffness_into(ws, K):
             K[i, j] = k_psi[i] if i == j else 0.0
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True)
 def dependent_joint_stiffness_into(ws, K):
     """K_l = G^T K_lambda G + sum_k tau_lambda,k d2 lambda_k / dpsi2 [N*m/rad] into ``K``, Eq. (23)."""
     lam, G, dG, k_lam, lam0 = ws[0], ws[1], ws[2], ws[13], ws[14]
@@ -53,7 +51,7 @@ def dependent_joint_stiffness_into(ws, K):
                 K[i, j] += k_lam[k] * G[k, i] * G[k, j] + tau * dG[k, i, j]
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True)
 def actuator_stiffness_into(rho0, ws, K):
     """K_rho = d2rho/dpsi2 tau_rho + k_rho H^T H [N*m/rad] into ``K``, Eq. (25)."""
     rho, H, dH, k_act = ws[3], ws[4], ws[5], ws[15]
@@ -64,7 +62,7 @@ def actuator_stiffness_into(rho0, ws, K):
             K[i, j] = dH[0, i, j] * tau + k_act[0] * H[0, i] * H[0, j]
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True)
 def contact_stiffness_split_into(ws, Kt, Kn):
     """(K_Et, K_En) [N*m/rad] into ``Kt``, ``Kn``: derivatives of -J_t^T f_t and -J_n^T f_n, Eq. (24).
 

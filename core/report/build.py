@@ -32,7 +32,6 @@ from typing import Callable
 import numpy as np
 
 from core.config import StudyConfig, load_config
-from core.warmup import start_background_compile
 from core.model.design import I_THPC
 
 Progress = Callable[[str], None]
@@ -190,23 +189,19 @@ def gather(config: StudyConfig, out_dir: Path, *, overwrite: bool = False,
     run_errors = any(f not in fresh for f in err_files)
     # The kernels not yet cached compile in children, the KSM's and the QSM variants' at
     # once, so that this process only loads them and stays as small as when warm
-    # (core.warmup). The checks after the studies call the KSM even when no study runs.
-    warmup = start_background_compile(report_variants(config) or [],
-                                      groups=("ksm", "qsm") if run_errors else ("ksm",))
-    try:
-        warmup.wait("ksm")
-        if missing:
-            studies.sweep_study(config, out_dir, mechanisms=missing, model="ksm", exact=True,
-                                overwrite=overwrite, progress=progress)
-        if run_errors:
-            warmup.wait("qsm")
-            # The page needs the variants' summary only: their per-run datasets (as large as
-            # the paper's, 10^5 rows at 0.2 um) are `finger error-study --variants`'s.
-            studies.error_study(config, out_dir, mechanism=name, overwrite=overwrite,
-                                progress=progress, variants=report_variants(config),
-                                variant_runs=False)
-    finally:
-        warmup.finish()
+    # (core.warmup). The checks after the studies call the KSM even when no study runs,
+    # so its group is compiled whatever runs; the studies below then find all cached.
+    studies.compile_in_children(report_variants(config) or [],
+                                groups=("ksm", "qsm") if run_errors else ("ksm",))
+    if missing:
+        studies.sweep_study(config, out_dir, mechanisms=missing, model="ksm", exact=True,
+                            overwrite=overwrite, progress=progress)
+    if run_errors:
+        # The page needs the variants' summary only: their per-run datasets (as large as
+        # the paper's, 10^5 rows at 0.2 um) are `finger error-study --variants`'s.
+        studies.error_study(config, out_dir, mechanism=name, overwrite=overwrite,
+                            progress=progress, variants=report_variants(config),
+                            variant_runs=False)
     release_free_memory()  # the studies' arrays, before the datasets are read back
     data = read_data(config, out_dir, ksm_files, err_files, reused=set(fresh))
     release_free_memory()  # reading Parquet leaves as much again in temporaries
