@@ -20,3 +20,26 @@ def configurations(n=6, seed=7):
     rho0 = rng.uniform(0.015, 0.035, n)
     l_q = rng.uniform(0.02, 0.04, n)
     return list(zip(th_p, th_1, rho0, l_q))
+
+
+# --- changes to a config's data (dicts from YAML), by dotted path ------------
+def setting(dotted: str, value):
+    """A mutation setting the entry at ``dotted`` (missing parents are created)."""
+    def mutate(data):
+        *parents, last = dotted.split(".")
+        node = data
+        for p in parents:
+            node = node.setdefault(p, {})
+        node[last] = value
+    return mutate
+
+
+def deleting(dotted: str):
+    """A mutation deleting the entry at ``dotted``."""
+    def mutate(data):
+        *parents, last = dotted.split(".")
+        node = data
+        for p in parents:
+            node = node[p]
+        del node[last]
+    return mutate

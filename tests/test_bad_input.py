@@ -15,6 +15,7 @@ import yaml
 from click.testing import CliRunner
 
 from cli.main import main
+from tests.conftest import deleting, setting
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "configs" / "paper.yaml"
@@ -63,45 +64,24 @@ def assert_intact(earlier) -> None:
     assert snapshot(out) == before  # same files, same bytes, no .tmp leftovers
 
 
-def set_key(path: str, value):
-    """A change setting the dotted ``path`` of the config to ``value``."""
-    def change(data):
-        *parents, last = path.split(".")
-        node = data
-        for key in parents:
-            node = node[key]
-        node[last] = value
-    return change
-
-
-def delete_key(path: str):
-    def change(data):
-        *parents, last = path.split(".")
-        node = data
-        for key in parents:
-            node = node[key]
-        del node[last]
-    return change
-
-
 # (case, change, exit code, words the message must contain)
 CONFIG_CASES = [
-    ("unknown key", set_key("finger.geometry.zz", "1 mm"), 2,
+    ("unknown key", setting("finger.geometry.zz", "1 mm"), 2,
      ["finger.geometry.zz", "unknown key"]),
-    ("missing key", delete_key("finger.geometry.e"), 2, ["finger.geometry.e", "missing"]),
-    ("no unit", set_key("mechanisms.a.stiffness.k_1", 1), 2,
+    ("missing key", deleting("finger.geometry.e"), 2, ["finger.geometry.e", "missing"]),
+    ("no unit", setting("mechanisms.a.stiffness.k_1", 1), 2,
      ["mechanisms.a.stiffness.k_1 = 1", "has no unit"]),
-    ("length in N/m", set_key("finger.geometry.e", "6 N/m"), 2,
+    ("length in N/m", setting("finger.geometry.e", "6 N/m"), 2,
      ["finger.geometry.e = '6 N/m'", "expected a length"]),
-    ("negative stiffness", set_key("mechanisms.a.stiffness.k_1", "-1 N*mm/rad"), 2,
+    ("negative stiffness", setting("mechanisms.a.stiffness.k_1", "-1 N*mm/rad"), 2,
      ["mechanisms.a.stiffness.k_1 = '-1 N*mm/rad'", "must be positive or zero"]),
-    ("p_c out of reach", set_key("finger.object.p_c", ["50 mm", "50 mm"]), 2,
+    ("p_c out of reach", setting("finger.object.p_c", ["50 mm", "50 mm"]), 2,
      ["finger.object.p_c = ['50 mm', '50 mm']", "mechanism a", "cannot reach p_c"]),
-    ("q_c out of reach", set_key("finger.object.q_c", ["15 mm", "35 mm"]), 2,
+    ("q_c out of reach", setting("finger.object.q_c", ["15 mm", "35 mm"]), 2,
      ["finger.object.q_c = ['15 mm', '35 mm']", "mechanism a", "cannot reach q_c"]),
-    ("sweep leaves the workspace", set_key("sweep.rho0_start", "5 mm"), 2,
+    ("sweep leaves the workspace", setting("sweep.rho0_start", "5 mm"), 2,
      ["sweep.rho0_start = '5 mm'", "mechanism a", "four-bar workspace", "rho0 = 5 mm"]),
-    ("Newton fails", set_key("mechanisms.a.object.k_c", "1e13 N/m"), 3,
+    ("Newton fails", setting("mechanisms.a.object.k_c", "1e13 N/m"), 3,
      ["mechanism a", "no static equilibrium", "rho0 = 21.637"]),
 ]
 
@@ -156,7 +136,7 @@ def test_output_folder_is_a_file(tmp_path):
 
 
 def test_newton_failure_with_debug_shows_the_traceback(earlier, tmp_path):
-    config = write_config(tmp_path, set_key("mechanisms.a.object.k_c", "1e13 N/m"))
+    config = write_config(tmp_path, setting("mechanisms.a.object.k_c", "1e13 N/m"))
     result = finger("--debug", "--overwrite", "sweep", config, "-m", "a", "-o", earlier[0])
     assert result.exit_code == 3
     assert "Traceback" in result.stderr and "EquilibriumNotFound" in result.stderr
@@ -184,7 +164,7 @@ def test_interrupt_leaves_no_partial_files(earlier, monkeypatch):
 
 def test_bad_input_through_the_console_script(earlier, tmp_path):
     """The same contract from a real process: exit status and a single stderr line."""
-    config = write_config(tmp_path, set_key("finger.geometry.e", "6 N/m"))
+    config = write_config(tmp_path, setting("finger.geometry.e", "6 N/m"))
     exe = Path(sys.executable).with_name("finger")
     cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "cli.main"]
     proc = subprocess.run([*cmd, "--overwrite", "sweep", str(config), "-o", str(earlier[0])],
@@ -205,6 +185,7 @@ def interrupted(path, *args, **kwargs):
     time.sleep(30)  # the signal arrives first
 core.datasets.write_mcap = interrupted
 from cli.main import main
+from tests.conftest import deleting, setting
 main(["--overwrite", "sweep", {str(PAPER)!r}, "-m", "a", "-o", {str(earlier[0])!r}])
 """
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
@@ -215,7 +196,7 @@ main(["--overwrite", "sweep", {str(PAPER)!r}, "-m", "a", "-o", {str(earlier[0])!
 
 
 def test_failed_run_does_not_leave_a_new_folder(tmp_path, monkeypatch):
-    config = write_config(tmp_path, set_key("mechanisms.a.object.k_c", "1e13 N/m"))
+    config = write_config(tmp_path, setting("mechanisms.a.object.k_c", "1e13 N/m"))
     result = finger("sweep", config, "-m", "a", "-o", tmp_path / "new" / "deeper")
     assert result.exit_code == 3
     assert not (tmp_path / "new").exists()

@@ -16,6 +16,7 @@ from core.config import (
     ANGLE, LENGTH, ConfigError, QuantityError, StudyConfig, load_config, parse_quantity,
 )
 from core.model.design import FingerDesign, paper_design
+from tests.conftest import deleting, setting
 
 PAPER = Path(__file__).resolve().parents[1] / "configs" / "paper.yaml"
 MECHANISMS = ("a", "b", "c", "d")
@@ -127,27 +128,6 @@ def write(tmp_path: Path, data) -> Path:
     path = tmp_path / "bad.yaml"
     path.write_text(data if isinstance(data, str) else yaml.safe_dump(data, sort_keys=False))
     return path
-
-
-def setting(dotted: str, value):
-    """A mutation setting the entry at ``dotted`` (missing parents are created)."""
-    def mutate(data):
-        *parents, last = dotted.split(".")
-        node = data
-        for p in parents:
-            node = node.setdefault(p, {})
-        node[last] = value
-    return mutate
-
-
-def deleting(dotted: str):
-    def mutate(data):
-        *parents, last = dotted.split(".")
-        node = data
-        for p in parents:
-            node = node[p]
-        del node[last]
-    return mutate
 
 
 BAD = {
