@@ -127,6 +127,15 @@ def polish(psi, rho0, p, l_q, ws, S):
     residual_into(psi, rho0, ws, S)
 
 
+@njit(cache=True, inline='always')
+def _polished(psi, rho0, p, l_q, ws, S, iters):
+    """``polish`` a sweep point, so that it is exact to round-off (~1e-15 rad), not only
+    to Newton's tolerance (~1e-8 rad in th_1). Returns (iterations + 1, |S|, ``ready``):
+    ``ws`` then holds the kinematics at psi and the K_M of the point before the step."""
+    polish(psi, rho0, p, l_q, ws, S)
+    return iters + 1, _max_abs(S), KINEMATICS_AND_K
+
+
 # What the workspace holds at the point a continuation starts from (``ready``).
 EMPTY, KINEMATICS, KINEMATICS_AND_K = 0, 1, 2
 
@@ -326,6 +335,7 @@ def _sweep(rho0s, p, psi_start, state0, l_q0, exact, out, ws, vecs):
             status, iters, res, ready = _solve_from(prev, prev_rho0, r0, p, l_q, ws, S, psi, ready)
             if status != OK:
                 return row, status, k, r0
+            iters, res, ready = _polished(psi, r0, p, l_q, ws, S, iters)
         else:
             # Advance to r0 in the current contact state. The state's own path can
             # end (the four-bar folds) beyond an event that would have switched it,
@@ -345,6 +355,7 @@ def _sweep(rho0s, p, psi_start, state0, l_q0, exact, out, ws, vecs):
                         return row, _failure_cause(cause, prev, p), k, (target if k > 0 else r0)
                     target = 0.5 * (prev_rho0 + target)
                     continue
+                iters, res, ready = _polished(psi, target, p, l_q, ws, S, iters)
                 new_state = contact_rule(psi[0], psi[1], p)
                 if new_state != state:
                     events += 1

@@ -1,0 +1,71 @@
+"""Python entry points of the generic model: arrays in, rows out, exceptions on failure.
+
+SI units: the command u in the actuator's unit ([m], [rad] or [N*m]), angles [rad].
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import EquilibriumNotFound, WorkspaceExit
+from . import ksm, qsm
+from .arrays import Linkage, new_work
+from .kinematics import configure
+from .statics import joint_angle, spring_length, statics_into, transmission_into
+from .arrays import PRISMATIC, ROTARY
+
+MAX_EVENT_ROWS = 64
+
+
+def start_work(lk: Linkage, q_closed: np.ndarray, contact_state=None):
+    """A ``Work`` posed for continuation from the closed configuration ``q_closed``."""
+    wk = new_work(lk)
+    wk.q[:] = q_closed
+    if contact_state is not None:
+        wk.state[:] = contact_state
+    return wk
+
+
+def unloaded_command(lk: Linkage, wk) -> float:
+    """The command at which the actuator is unloaded at the configuration ``wk`` holds."""
+    kind = int(lk.act_kind[0])
+    if kind == PRISMATIC:
+        return spring_length(lk, wk, int(lk.act_index[0]))
+    if kind == ROTARY:
+        return joint_angle(lk, wk, int(lk.act_index[0]))
+    return 0.0
+
+
+def _raise_for(status: int, u: float, lk: Linkage):
+    if status == ksm.OUT_OF_WORKSPACE:
+        raise WorkspaceExit(u, float("nan"), float("nan"))
+    raise EquilibriumNotFound(u, 0, float("nan"))
+
+
+def ksm_rows(lk: Linkage, q_closed, mode_sign: float, us, *, exact: bool = True) -> np.ndarray:
+    """KSM rows (``ksm.R_*``) along the command grid ``us``, from the rest configuration."""
+    us = np.ascontiguousarray(us, dtype=np.float64)
+    wk = start_work(lk, q_closed)
+    configure(lk, wk, wk.q[lk.psi_idx].copy(), mode_sign)
+    u0 = unloaded_command(lk, wk)
+    out = np.zeros((us.size + MAX_EVENT_ROWS, ksm.row_width(lk)))
+    psi0 = np.ascontiguousarray(q_closed[lk.psi_idx], dtype=np.float64)
+    n, status, k, u = ksm.sweep(lk, wk, us, psi0, u0, mode_sign, exact, out)
+    if status != ksm.OK:
+        _raise_for(status, u, lk)
+    if n > out.shape[0]:
+        raise EquilibriumNotFound(float(us[-1]), 0, float("nan"), "more contact events than rows")
+    return out[:n].copy()
+
+
+def statics_at(lk: Linkage, q, contact_state, contact_pt, u, mode_sign: float):
+    """(V [J], S [N*m], K_M [N*m/rad], T) at the configuration q (psi taken from q,
+    lambda re-closed from q) with the given contact states and material points."""
+    wk = start_work(lk, np.asarray(q, float), contact_state)
+    wk.contact_pt[:] = contact_pt
+    psi = np.ascontiguousarray(np.asarray(q, float)[lk.psi_idx])
+    if not configure(lk, wk, psi, mode_sign):
+        raise WorkspaceExit(u, float("nan"), float("nan"))
+    V = statics_into(lk, wk, u, True)
+    T = np.empty(lk.psi_idx.shape[0])
+    transmission_into(lk, wk, T)
+    return V, wk.S.copy(), wk.K.copy(), T

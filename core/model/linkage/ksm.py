@@ -1,0 +1,419 @@
+"""Kinemastatic model of any planar linkage: the exact equilibrium S(psi, u) = 0 along a sweep.
+
+The same algorithm as the paper finger's ``core/model/ksm.py``, for any number
+of coordinates and contacts: Newton on the analytic K_M with a backtracking
+line search, continued in the command u with the tangent predictor psi + T du,
+and every equilibrium polished by one more Newton step (to round-off).
+
+Contact events, in any order (Sect. 3.3.1 generalized). Each contact c has an
+event function g_c that crosses 0 upwards where its state changes:
+
+* not established: g_c = delta, the depth of the object point behind the
+  phalanx's contact line; the contact is established where delta reaches 0
+  with the foot of the object point on the contact segment;
+* established: g_c = f_n / k_c (Eq. 22 generalized): the contact is released
+  where its normal force turns tensile, and the sweep goes on.
+
+In exact mode the crossing is located by Illinois regula falsi on the
+equilibrium path and written as a row of its own; in paper mode the state
+switches at the end of the step in which g_c crossed. A stick contact freezes
+its material point when established: the point of the contact line at the
+object point's distance from the line's origin (the paper's l_q, Sect. 3.2.3).
+
+Rows (``R_*``): command, is_event, Newton iterations, |S|, contact-state mask
+(bit c: contact c established), q [m] (psi and lambda), the frozen material
+points [C, 2]. Units: u as the actuator's, angles [rad], |S| [N*m].
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from .arrays import STICK, borrowed
+from .kinematics import configure, solve_in_place, world_point
+from .statics import contact_axes, line_depth, release_value, statics_into, transmission_into
+
+OK, NOT_CONVERGED, OUT_OF_WORKSPACE = 0, 1, 2
+RESIDUAL_TOL = 1e-10  # |S|_inf relative to the linkage's torque scale
+MAX_NEWTON = 60
+MAX_EVENTS_PER_POINT = 8
+EVENT_TOL = 5e-12  # event bracket width, relative to the sweep's range
+MIN_SUBSTEP = 5e-8  # smallest command increment tried, relative to the sweep's range
+
+R_U, R_EVENT, R_ITER, R_RES, R_STATE = range(5)
+R_Q = 5
+
+
+def row_width(lk) -> int:
+    """Columns of a sweep row for linkage ``lk``."""
+    return R_Q + lk.tj_parent.shape[0] + 2 * lk.ct_body.shape[0]
+
+
+@njit(cache=True, inline='always')
+def _max_abs(v):
+    m = 0.0
+    for i in range(v.shape[0]):
+        m = max(m, abs(v[i]))
+    return m
+
+
+@njit(cache=True)
+def _keep(wk, slot):
+    wk.q_keep[slot, :] = wk.q
+
+
+@njit(cache=True)
+def _restore(wk, slot):
+    wk.q[:] = wk.q_keep[slot]
+
+
+@njit(cache=True)
+def evaluate(lk, wk, psi, u, mode):
+    """Configure at psi and fill S, K_M; returns (ok, |S|_inf [N*m])."""
+    if not configure(lk, wk, psi, mode):
+        return False, math.inf
+    statics_into(lk, wk, u, True)
+    return True, _max_abs(wk.S)
+
+
+@njit(cache=True)
+def _newton_step(lk, wk, d):
+    """d = -K_M^-1 S; False where K_M is singular."""
+    n = d.shape[0]
+    A = wk.mat[2]
+    for i in range(n):
+        for k in range(n):
+            A[i, k] = wk.K[i, k]
+        A[i, n] = -wk.S[i]
+    if solve_in_place(A, n, 1) == 0.0:
+        return False
+    for i in range(n):
+        d[i] = A[i, n]
+    return True
+
+
+@njit(cache=True)
+def newton(lk, wk, psi, u, mode):
+    """Solve S(psi, u) = 0 in place from the guess ``psi``; then one more Newton step.
+
+    Returns (status, iterations, |S|_inf [N*m]); on OK ``wk`` holds the
+    configuration, S and K_M at the solution.
+    """
+    n = psi.shape[0]
+    tol = RESIDUAL_TOL * lk.scale[1]
+    d, trial = wk.vec[0], wk.vec[1]
+    _keep(wk, 0)
+    ok, norm = evaluate(lk, wk, psi, u, mode)
+    if not ok:
+        _restore(wk, 0)
+        return OUT_OF_WORKSPACE, 0, math.inf
+    polished = False
+    for it in range(MAX_NEWTON + 1):
+        if norm <= tol and polished:
+            return OK, it, norm
+        if not _newton_step(lk, wk, d):
+            return NOT_CONVERGED, it, norm
+        converged = norm <= tol
+        _keep(wk, 0)
+        step = 1.0
+        accepted = False
+        for _ in range(40):
+            for i in range(n):
+                trial[i] = psi[i] + step * d[i]
+            ok, new_norm = evaluate(lk, wk, trial, u, mode)
+            if ok and (new_norm < norm or new_norm <= tol):
+                accepted = True
+                break
+            _restore(wk, 0)
+            if converged:
+                break  # the polishing step would not lower |S|: keep the solution
+            step *= 0.5
+        if not accepted:
+            evaluate(lk, wk, psi, u, mode)
+            if converged:
+                return OK, it, norm
+            return NOT_CONVERGED, it, norm
+        for i in range(n):
+            psi[i] = trial[i]
+        norm = new_norm
+        polished = converged
+    return NOT_CONVERGED, MAX_NEWTON, norm
+
+
+@njit(cache=True)
+def _predict(lk, wk, psi_from, du, out):
+    """out = psi_from + T du with the K_M ``wk`` holds (falls back to psi_from)."""
+    n = out.shape[0]
+    T = wk.vec[3]
+    for i in range(n):
+        out[i] = psi_from[i]
+    if du != 0.0 and transmission_into(lk, wk, T):
+        finite = True
+        for i in range(n):
+            finite = finite and math.isfinite(T[i])
+        if finite:
+            for i in range(n):
+                out[i] += T[i] * du
+
+
+@njit(cache=True)
+def solve_from(lk, wk, psi_from, u_from, u_to, mode, psi_out, have_K):
+    """Equilibrium at u_to continued from the equilibrium (psi_from, u_from).
+
+    Tries the tangent predictor (``have_K``: ``wk`` holds K_M at psi_from),
+    then psi_from itself, then equal sub-steps (up to 4096). Returns
+    (status, iterations); on OK ``wk`` holds the solution.
+    """
+    n = psi_from.shape[0]
+    guess = wk.vec[2]
+    total = 0
+    _keep(wk, 1)
+    status = NOT_CONVERGED
+    for kind in range(2):
+        if kind == 0:
+            if not have_K:
+                ok, _ = evaluate(lk, wk, psi_from, u_from, mode)
+                if not ok:
+                    continue
+            _predict(lk, wk, psi_from, u_to - u_from, guess)
+        else:
+            _restore(wk, 1)
+            for i in range(n):
+                guess[i] = psi_from[i]
+        status, it, _ = newton(lk, wk, guess, u_to, mode)
+        total += it
+        if status == OK:
+            psi_out[:] = guess
+            return OK, total
+    cur = wk.vec[5]
+    parts = 2
+    while parts <= 4096:
+        _restore(wk, 1)
+        for i in range(n):
+            cur[i] = psi_from[i]
+        ok, _ = evaluate(lk, wk, cur, u_from, mode)
+        good = ok
+        for j in range(1, parts + 1):
+            if not good:
+                break
+            u_prev = u_from + (u_to - u_from) * (j - 1) / parts
+            u_next = u_from + (u_to - u_from) * j / parts
+            _predict(lk, wk, cur, u_next - u_prev, guess)
+            status, it, _ = newton(lk, wk, guess, u_next, mode)
+            total += it
+            if status != OK:
+                good = False
+            else:
+                cur[:] = guess
+        if good:
+            psi_out[:] = cur
+            return OK, total
+        if status == OUT_OF_WORKSPACE:
+            return status, total
+        parts *= 4
+    return status, total
+
+
+@njit(cache=True)
+def event_value(lk, wk, c):
+    """g_c (module docstring) at the configuration ``wk`` holds [m]."""
+    if wk.state[c] == 0:
+        return line_depth(lk, wk, c)[0]
+    return -release_value(lk, wk, c)
+
+
+@njit(cache=True)
+def _foot_on_segment(lk, wk, c):
+    s = line_depth(lk, wk, c)[1]
+    return -1e-12 * lk.scale[0] <= s <= lk.ct_len[c] + 1e-12 * lk.scale[0]
+
+
+@njit(cache=True)
+def event_values_into(lk, wk, out):
+    for c in range(out.shape[0]):
+        out[c] = event_value(lk, wk, c)
+
+
+@njit(cache=True)
+def switch_contact(lk, wk, c):
+    """Establish or release contact c at the configuration ``wk`` holds; a stick
+    contact freezes its material point (module docstring)."""
+    if wk.state[c] != 0:
+        wk.state[c] = 0
+        return
+    wk.state[c] = 1
+    if lk.ct_model[c] == STICK:
+        tx, ty, nx, ny, ox, oy = contact_axes(lk, wk, c)
+        dist = math.hypot(lk.ct_anchor[c, 0] - ox, lk.ct_anchor[c, 1] - oy)
+        wk.contact_pt[c, 0] = lk.ct_o[c, 0] + dist * lk.ct_t[c, 0]
+        wk.contact_pt[c, 1] = lk.ct_o[c, 1] + dist * lk.ct_t[c, 1]
+
+
+@njit(cache=True)
+def state_mask(wk):
+    m = 0
+    for c in range(wk.state.shape[0]):
+        if wk.state[c] != 0:
+            m |= 1 << c
+    return m
+
+
+@njit(cache=True)
+def locate_event(lk, wk, c, u_a, psi_a, u_b, psi_b, mode, tol, psi_out):
+    """u in [u_a, u_b] where g_c crosses 0 on the current path (Illinois, bracket to ``tol``).
+
+    Returns (status, u*, iterations); on OK ``wk`` holds the polished equilibrium at u*.
+    """
+    n = psi_a.shape[0]
+    pa, pb, pc = psi_a.copy(), psi_b.copy(), np.empty(n)
+    evaluate(lk, wk, pa, u_a, mode)
+    fa = event_value(lk, wk, c)
+    evaluate(lk, wk, pb, u_b, mode)
+    fb = event_value(lk, wk, c)
+    a, b = u_a, u_b
+    iters = 0
+    for _ in range(200):
+        if abs(b - a) <= tol or fb == 0.0:
+            break
+        x = b - fb * (b - a) / (fb - fa)
+        if not (min(a, b) < x < max(a, b)) or not math.isfinite(x):
+            x = 0.5 * (a + b)
+        if abs(x - b) < abs(x - a):
+            evaluate(lk, wk, pb, b, mode)
+            status, it = solve_from(lk, wk, pb, b, x, mode, pc, True)
+        else:
+            evaluate(lk, wk, pa, a, mode)
+            status, it = solve_from(lk, wk, pa, a, x, mode, pc, True)
+        iters += it
+        if status != OK:
+            return status, x, iters
+        fx = event_value(lk, wk, c)
+        if fx * fb < 0.0:
+            a, fa = b, fb
+            pa[:] = pb
+        else:
+            fa *= 0.5
+        b, fb = x, fx
+        pb[:] = pc
+    evaluate(lk, wk, pb, b, mode)
+    psi_out[:] = pb
+    return OK, b, iters
+
+
+@njit(cache=True)
+def _write_row(lk, wk, out, row, u, is_event, iters, res):
+    if row >= out.shape[0]:
+        return
+    m, C = wk.q.shape[0], wk.state.shape[0]
+    out[row, R_U], out[row, R_EVENT], out[row, R_ITER], out[row, R_RES] = u, is_event, iters, res
+    out[row, R_STATE] = state_mask(wk)
+    for k in range(m):
+        out[row, R_Q + k] = wk.q[k]
+    for c in range(C):
+        out[row, R_Q + m + 2 * c] = wk.contact_pt[c, 0]
+        out[row, R_Q + m + 2 * c + 1] = wk.contact_pt[c, 1]
+
+
+@njit(cache=True)
+def sweep(lk, wk, us, psi_start, u_unloaded, mode, exact, out):
+    """KSM along the command grid ``us`` (monotonic), from the guess ``psi_start``.
+
+    The first point is reached by continuation from ``u_unloaded`` (the command
+    at which the start pose is unloaded, e.g. rho(psi_start)). ``wk`` carries the
+    initial contact states and the closure guess. Rows go into ``out`` (R_*;
+    it needs len(us) + rows for the events). Returns (rows, status, index of
+    the failing grid point or -1, command of the failure).
+    """
+    # Borrowed (``core.model.statics.borrowed``): every compiled call below would
+    # otherwise inc- and decref each of the linkage's and the work's arrays.
+    lk, wk = borrowed(lk), borrowed(wk)
+    n, C = psi_start.shape[0], wk.state.shape[0]
+    span = abs(us[-1] - us[0]) if us.shape[0] > 1 else max(abs(us[0]), 1.0)
+    tol = EVENT_TOL * span
+    min_step = MIN_SUBSTEP * span
+    prev, psi, ev = psi_start.copy(), np.empty(n), np.empty(n)
+    g_prev, g_new, g_before = np.empty(C), np.empty(C), np.empty(C)
+    status, it, _ = newton(lk, wk, prev, u_unloaded, mode)
+    if status != OK:
+        prev[:] = psi_start
+        if not configure(lk, wk, prev, mode):
+            return 0, OUT_OF_WORKSPACE, 0, us[0]
+    have_K = status == OK
+    _keep(wk, 2)
+    u_prev = u_unloaded
+    event_values_into(lk, wk, g_prev)
+    g_before[:] = g_prev
+    row = 0
+    for k in range(us.shape[0]):
+        u = us[k]
+        if not exact:
+            if k > 0:
+                for c in range(C):
+                    if g_prev[c] >= 0.0 and g_before[c] < 0.0 and (wk.state[c] != 0 or _foot_on_segment(lk, wk, c)):
+                        switch_contact(lk, wk, c)
+                        have_K = False
+            status, iters = solve_from(lk, wk, prev, u_prev, u, mode, psi, have_K)
+            if status != OK:
+                return row, status, k, u
+            res = _max_abs(wk.S)
+            g_before[:] = g_prev
+            event_values_into(lk, wk, g_prev)
+        else:
+            target = u
+            events = 0
+            while True:
+                status, iters = solve_from(lk, wk, prev, u_prev, target, mode, psi, have_K)
+                if status != OK:
+                    if abs(target - u_prev) <= min_step:
+                        return row, status, k, (target if k > 0 else u)
+                    target = 0.5 * (u_prev + target)
+                    _restore(wk, 2)  # lambda of prev, for the loop closure of the retry
+                    have_K = False
+                    continue
+                have_K = True
+                res = _max_abs(wk.S)
+                event_values_into(lk, wk, g_new)
+                first, first_u = -1, 0.0
+                located = False
+                for c in range(C):
+                    if g_prev[c] < 0.0 and g_new[c] >= 0.0:
+                        located = True
+                        status, u_c, _ = locate_event(lk, wk, c, u_prev, prev, target, psi, mode, tol, ev)
+                        if status != OK:
+                            return row, status, k, u_c
+                        if wk.state[c] == 0 and not _foot_on_segment(lk, wk, c):
+                            continue  # the line passed the object point off the segment
+                        if first < 0 or abs(u_c - u_prev) < abs(first_u - u_prev):
+                            first, first_u = c, u_c
+                if first < 0:
+                    if located:  # wk holds a located event's equilibrium: back to the step's
+                        evaluate(lk, wk, psi, target, mode)
+                    g_prev[:] = g_new
+                    if target == u:
+                        break
+                    prev[:] = psi
+                    _keep(wk, 2)
+                    u_prev = target
+                    target = u
+                    continue
+                events += 1
+                if events > MAX_EVENTS_PER_POINT:
+                    return row, NOT_CONVERGED, k, target
+                status, u_e, it = locate_event(lk, wk, first, u_prev, prev, target, psi, mode, tol, ev)
+                switch_contact(lk, wk, first)
+                evaluate(lk, wk, ev, u_e, mode)
+                _write_row(lk, wk, out, row, u_e, 1.0, it, _max_abs(wk.S))
+                row += 1
+                event_values_into(lk, wk, g_prev)
+                prev[:] = ev
+                _keep(wk, 2)
+                u_prev = u_e
+                target = u
+        _write_row(lk, wk, out, row, u, 0.0, iters, res)
+        row += 1
+        prev[:] = psi
+        _keep(wk, 2)
+        u_prev = u
+    return row, OK, -1, 0.0
