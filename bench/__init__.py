@@ -1,4 +1,4 @@
-"""Benchmarks of ``finger`` (issue 5): ``python -m bench`` or ``make bench``.
+"""Benchmarks of ``finger``: ``python -m bench`` or ``make bench``.
 
 ``bench.__main__`` times the compiled model against plain implementations
 (``bench.baseline``: scalar Python, scipy) and the CLI commands, runs the

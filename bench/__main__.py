@@ -1,10 +1,10 @@
-"""``python -m bench``: the benchmark table of issue 5, plus every ``bench/bench_*.py``.
+"""``python -m bench``: the project's benchmark table, plus every ``bench/bench_*.py``.
 
     python -m bench                 # everything (a few minutes: CLI runs, a cold compile)
     python -m bench --no-cli        # model kernels only
     python -m bench --only core     # this module's rows; --only NAME picks bench_NAME.py
 
-Each figure of issue 5 is one row: measured (median of several rounds),
+Each figure is one row: measured (median of several rounds),
 target, baseline measured in the same run, ratio = baseline / measured.
 Baselines: a plain scalar-Python implementation of the same QSM step
 (``bench.baseline``), and ``scipy.optimize.root`` (hybr, finite-difference
@@ -30,7 +30,7 @@ import numpy as np
 from bench import Row, machine, seconds_per_call
 
 ROOT = Path(__file__).resolve().parents[1]
-GRID = (15e-3, 35e-3)  # the paper's rho0 sweep [m] (notes 11)
+GRID = (15e-3, 35e-3)  # the paper's rho0 sweep [m] (reading R11, docs/reading.md)
 PAPER_MATLAB = ("paper (Matlab): KSM about 10 ms per configuration; QSM below 0.3 ms per step; "
                 "100 steps 30 ms, 10^3 0.20 s, 10^4 2 s, 10^5 20 s")
 
@@ -364,7 +364,7 @@ def print_table(sections, info: dict, seconds: float) -> None:
     rows = [(title, r) for title, rs in sections for r in rs]
     width = max([len(r.name) for _, r in rows] + [20])
     head = f"{'figure':<{width}}  {'measured':>10}  {'target':>14}  {'baseline':>10}  {'ratio':>8}  met"
-    print("finger benchmark (issue 5)  " + time.strftime("%Y-%m-%d %H:%M"))
+    print("finger benchmark  " + time.strftime("%Y-%m-%d %H:%M"))
     for k, v in info.items():
         print(f"  {k}: {v}")
     print()

@@ -1,4 +1,4 @@
-"""Benchmark of ``finger design-map`` (issue 7): a 100 x 100 grid over (k_p, k_1)
+"""Benchmark of ``finger design-map``: a 100 x 100 grid over (k_p, k_1)
 of mechanism (c), 201 rho0 points per design, on the default LocalCluster.
 
 ``run()`` returns rows ``(name, measured, target, baseline, ratio)``:

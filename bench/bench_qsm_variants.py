@@ -1,4 +1,4 @@
-"""Benchmark of the QSM variants (issue 6): cost per step against the paper's QSM.
+"""Benchmark of the QSM variants: cost per step against the paper's QSM.
 
 ``run()`` returns rows ``(name, measured, target, baseline, ratio)``:
 
@@ -25,8 +25,8 @@ import numpy as np
 from bench import MIN_SECONDS, ROUNDS, Row  # the runner's row type and timing rounds
 
 STEPS = (0.2e-3, 2e-6)  # [m]
-TARGET_RATIO = 3.0  # event+corrector at most 3x the paper QSM's cost per step (issue 6)
-TARGET_ERROR = 1e-6  # [rad] event+corrector at 0.2 mm against the exact KSM (issue 6)
+TARGET_RATIO = 3.0  # event+corrector at most 3x the paper QSM's cost per step
+TARGET_ERROR = 1e-6  # [rad] event+corrector at 0.2 mm against the exact KSM
 
 
 def _label(step: float) -> str:

@@ -52,10 +52,10 @@ def _describe(cfg, c, paper_workspace) -> str:
     lines = [
         f"mechanism {c.name}: {cfg.mechanisms[c.name].description}",
         f"  four-bar workspace  th_1 in [{lo:.4f}, {hi:.4f}] rad from the geometry "
-        f"(the paper prints [{paper_workspace[0]}, {paper_workspace[1]}], notes reading 7)",
+        f"(the paper prints [{paper_workspace[0]}, {paper_workspace[1]}]; reading R7, docs/reading.md)",
         f"  rest angles         th_20..th_40 = " + ", ".join(f"{v:.4f}" for v in c.rest_angles)
         + " rad; closure at th_10 gives " + ", ".join(f"{v:.4f}" for v in c.rest_closure)
-        + f"; residual {res} rad (notes reading 8)",
+        + f"; residual {res} rad (reading R8, docs/reading.md)",
         f"  first contact       th_pc = {c.th_pc:.4f} rad, l_p = {c.l_p * 1e3:.3f} mm "
         f"(first phalanx m = {c.m * 1e3:.3f} mm)",
         f"  second contact      th_qc = {c.th_qc:.4f} rad, l_q = {c.l_q * 1e3:.3f} mm at th_p = th_pc",

@@ -32,7 +32,7 @@ from cli.options import DEFAULT_OUT, Settings
 
 # In finger's own process only: Arrow's buffers come from the system allocator, whose
 # freed memory ``core.report.build.release_free_memory`` hands back (mimalloc, Arrow's
-# default, keeps it): a warm report peaks ~25 MB lower. A user's own setting is kept.
+# default, keeps it), which lowers the report's peak memory. A user's own setting is kept.
 os.environ.setdefault("ARROW_DEFAULT_MEMORY_POOL", "system")
 
 #: Subcommands: name -> (module exposing ``command``, one-line help shown by ``finger --help``).

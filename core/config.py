@@ -173,7 +173,7 @@ class Sweep:
 
 @dataclass(frozen=True)
 class Drawing:
-    """Dimensions used only to draw the finger: n [m] (Fig. 2b, notes reading 9)."""
+    """Dimensions used only to draw the finger: n [m] (Fig. 2b, reading R9, docs/reading.md)."""
 
     n: float
 

@@ -56,7 +56,7 @@ COLUMNS: dict[str, tuple[pa.DataType, str, str]] = {
     "theta_3": (_F, "rad", "four-bar angle th_3, Eq. (12)"),
     "theta_4": (_F, "rad", "four-bar angle th_4, Eq. (12)"),
     "theta_q": (_F, "rad", "angle of the second phalanx relative to the first, th_2 + phi - pi"),
-    "theta_qc": (_F, "rad", "th_q at which the second contact is reached, th_qc(th_p) (notes reading 4)"),
+    "theta_qc": (_F, "rad", "th_q at which the second contact is reached, th_qc(th_p) (reading R4, docs/reading.md)"),
     "contact_state": (_I8, "1", "contact state of Sect. 3.3.1: 0 none, 1 first contact (p), 2 both"),
     "contact_p": (_B, "1", "contact p (first phalanx) established"),
     "contact_q": (_B, "1", "contact q (second phalanx) established"),
@@ -489,7 +489,7 @@ def scene_document() -> dict:
 def scene_points(columns, p: np.ndarray, rows: np.ndarray, distal_length: float) -> dict:
     """Positions [m] of every drawn point at the selected rows: name -> (n, 2).
 
-    From ``core.model.layout.joint_positions`` (reading 12 of the notes); x_q
+    From ``core.model.layout.joint_positions`` (reading R12, docs/reading.md); x_q
     uses the row's frozen l_q once the second contact is established.
     """
     from core.model.layout import joint_positions
@@ -558,7 +558,7 @@ def write_mcap(path: str | Path, columns: dict[str, np.ndarray], rows_psi: np.nd
                 topic=topic, message_encoding="json", schema_id=sid,
                 metadata={"stride": str(stride), "log_period_ns": str(period)})
         # Frames go out in blocks, all three topics per block: the JSON literals of
-        # one block are alive at a time (10^4 frames at once cost ~200 MB of RSS).
+        # one block are alive at a time, so memory is bounded by the block, not the run.
         for start in range(0, rows.size, MCAP_BLOCK):
             block, block_terms = rows[start:start + MCAP_BLOCK], terms[start:start + MCAP_BLOCK]
             streams = ((TOPIC_STATE, _state_messages(columns, block)),

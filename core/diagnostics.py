@@ -17,7 +17,7 @@ contact events is the intended input) this module reports, in SI units:
   established contact and where a contact would be lost;
 * the grasp at the end of the sweep: contact forces in the phalanx frames and
   the actuator force tau_rho = k_rho (rho - rho0);
-* the four-bar workspace (Eq. 12, reading 7): the range of th_1 along the sweep
+* the four-bar workspace (Eq. 12, reading R7): the range of th_1 along the sweep
   against the workspace, and the rho0 where the sweep leaves it.
 
 ``diagnose_design`` runs the sweep itself and turns a failure into a

@@ -51,7 +51,7 @@ MODELS = {
 }
 #: KSM contact switching modes (the CLI's ``--switching`` choices) -> ``exact`` flag.
 SWITCHING = {"exact": True, "paper": False}
-#: The paper's printed four-bar workspace [rad] (Sect. 3.2.1; notes reading 7).
+#: The paper's printed four-bar workspace [rad] (Sect. 3.2.1; reading R7, docs/reading.md).
 PAPER_WORKSPACE = (0.9818, 1.8177)
 #: Largest QSM run accepted [points]: 2e6 rows x ~45 columns is ~0.7 GB in memory.
 MAX_POINTS = 2_000_001
@@ -476,9 +476,9 @@ def compile_in_children(variants, groups=None) -> None:
     """Compile the kernels of a study that numba's cache lacks (the QSM ``variants``'
     too) in child processes, the KSM's and the QSM's at once, and wait for them
     (``core.warmup``; ``groups``: default all). This process then only loads them:
-    numba keeps the LLVM modules of what a process compiles, and a cold error study
-    that compiled its own kernels peaked ~170 MB higher (574 MB), a cold sweep ~100 MB
-    (501 MB in a fresh clone). No child starts when all are cached."""
+    numba keeps the LLVM modules of what a process compiles for as long as it
+    runs, and a child gives them back when it exits. No child starts when all are
+    cached."""
     from core.warmup import GROUPS, start_background_compile
 
     groups = GROUPS if groups is None else tuple(groups)
@@ -539,7 +539,8 @@ def run_qsm_variants(config: StudyConfig, mechanism: str, step: float,
 
 
 # The KSM reference's columns a run uses (its dataset's ksm_* and err_* columns, its
-# iteration count); the other ~38 derived columns (~30 MB at 10^5 points) are dropped.
+# iteration count); the other derived columns, which would hold about as much memory
+# again as the run itself, are dropped.
 REFERENCE_COLUMNS_KEPT = ("rho0", "theta_p", "theta_1", "theta_q", "rho", "contact_state", "l_q",
                           "is_event", "newton_iterations", "residual_norm")
 
@@ -595,8 +596,8 @@ def run_sweep(config: StudyConfig, mechanisms=None, model: str = "ksm", steps=No
 def iter_sweep(config: StudyConfig, mechanisms=None, model: str = "ksm", steps=None,
                exact: bool = True, progress: Progress | None = None, variant: str | None = None):
     """``run_sweep``'s runs one at a time (the input is checked before the first), so
-    that a caller can write each and let it go: a QSM sweep of the paper's config holds
-    four 10^5-point runs otherwise (a warm ``finger sweep --model qsm`` peaked at 540 MB)."""
+    that a caller can write each and let it go: only one run is held at a time, not
+    all of them (the paper's config has four 10^5-point QSM runs)."""
     names, steps = _plan_sweep(config, mechanisms, model, steps)
     variant = sweep_variant(config, model, variant)
     return _runs_of_sweep(config, names, model, steps, exact, progress, variant)
@@ -950,7 +951,7 @@ class MechanismCheck:
 
     @property
     def closure_residual(self) -> tuple[float, float, float]:
-        """Configured rest angle minus the closing one [rad] (notes reading 8)."""
+        """Configured rest angle minus the closing one [rad] (reading R8, docs/reading.md)."""
         return tuple(r - c for r, c in zip(self.rest_angles, self.rest_closure))
 
     @property

@@ -1,4 +1,4 @@
-"""Error study of the QSM variants against the exact KSM (issue 6; the paper's Fig. 6, extended).
+"""Error study of the QSM variants against the exact KSM (the paper's Fig. 6, extended).
 
 For each step size the rho0 grid of ``core.model.api.qsm_grid`` is run once
 with the exact KSM (located contact events; its grid rows are the reference)

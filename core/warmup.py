@@ -2,8 +2,8 @@
 
 numba compiles single-threaded, and on an empty cache a ``finger report``
 spends most of its time compiling: the KSM, derived-column and stiffness
-kernels (the "ksm" group) and the QSM variant kernels (the "qsm" group), about
-30 s each here when both compile at once. Each group compiles in a child
+kernels (the "ksm" group) and the QSM variant kernels (the "qsm" group). Each
+group compiles in a child
 process of its own, the two at once on the machine's two cores; the kernels
 land in the shared on-disk cache (numba writes its cache files atomically) and
 the parent only loads them, after waiting for the children
@@ -11,14 +11,12 @@ the parent only loads them, after waiting for the children
 ``error-study`` and ``sweep`` before their studies).
 
 Why children, for memory: numba keeps the LLVM modules of everything a process
-compiled for the life of that process. Compiling the KSM in the report's own
-process left it ~150 MB larger than loading the same kernels from the cache,
-and with the datasets and figures on top a cold report peaked at ~660 MB. A
-child gives that memory back when it exits. Measured on the project's 2-core
-machine (2026-12-14): in a cold report the largest process is now the parent,
-at ~430 MB as in a warm run; the children peak at ~340 MB (ksm) and ~390 MB
-(qsm); the cold report takes 45-47 s (48-49 s before). A cold
-``finger error-study``: 574 -> 410 MB, 36 s either way.
+compiled for the life of that process, so a process that compiled the KSM is
+much larger than one that loaded the same kernels from the cache, and the
+report's datasets and figures would come on top of that. A child gives that
+memory back when it exits, so a cold run peaks no higher than a warm one. The
+times and peak memory of cold and warm runs are in ``make bench``'s output
+(quoted, with its date, in the README's performance table).
 
 A group whose kernels are all in the cache (``is_cached``) starts no child, so
 a warm run neither waits nor spends the other core on loading. Results do not

@@ -1,8 +1,8 @@
 """The formulas of Section 3.2 of Quennouelle & Gosselin 2011 *as printed*.
 
 Test code only (nothing in ``core`` imports it). Each function transcribes one
-printed formula of ``shared/paper/quennouelle-gosselin-2011.md`` as literally
-as the extracted text allows, so that ``tests/test_printed_formulas.py`` can
+printed formula of the paper (doi:10.5194/ms-2-73-2011) as literally
+as its text allows, so that ``tests/test_printed_formulas.py`` can
 hold it against central finite differences of the closed forms and of the
 total potential energy V, and against the model (``core.model``). Where the
 printed form is a misprint, the function still computes the printed form; the
@@ -18,7 +18,7 @@ Notation of the paper: s_i = sin th_i, c_i = cos th_i, s_{i..k} =
 sin(th_i + .. + th_k); in Sects. 3.2.3-3.2.5 s_p = sin th_p, s_q = sin th_q,
 s_pq = sin(th_p + th_q) (th_q relative to the first phalanx).
 
-Ambiguities of the extraction (the text lost the figures and some symbols):
+Ambiguities of the printed text (symbols whose index or meaning the text leaves open):
 
 * Eq. (19) prints f_{ii} for the tangential component f_ti, and (c_i, s_i) for
   the rotation of Q_i; for i = q these can only be (c_pq, s_pq), the entries of

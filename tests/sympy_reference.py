@@ -18,8 +18,8 @@ paper's closed forms, so that the numeric model can be checked against it:
    SymPy derivatives of these closed forms (the diagonal's length is carried as
    a function R(th_1) so that the chain rule keeps them small).
 
-2. Actuation loop (Sect. 3.2.2), laid out as note 12 of
-   ``shared/notes/reading-the-paper.md`` says, with point positions in the
+2. Actuation loop (Sect. 3.2.2), laid out as reading R12 of
+   ``docs/reading.md`` says, with point positions in the
    base frame: proximal phalanx at angle th_p about O; pivot of link d at
    (e, +g) in the phalanx frame; link a from that pivot to the distal joint
    (m, 0) = (h + e, 0); link d is link a turned clockwise by th_1; the
@@ -29,7 +29,7 @@ paper's closed forms, so that the numeric model can be checked against it:
    it with the printed Eq. (14) at random configurations.
 
 3. Contact points (Eq. 16) with th_q = th_2 + phi - pi, l_p = |p_c|, l_q a
-   parameter, and the total potential energy (notes, "Ground truth")
+   parameter, and the total potential energy (docs/reading.md, "Ground truth for every derivative")
 
        V = k_p/2 (th_p - th_p0)^2 + k_1/2 (th_1 - th_10)^2
          + sum_{i=2..4} k_i/2 (th_i(th_1) - th_i0)^2 + k_rho/2 (rho - rho0)^2
@@ -54,7 +54,7 @@ Public functions (``params`` first; ``state`` in {0, 1, 2}):
     rho_eq14(...), rho_gradient_eq15(...), check_eq14(params, n, seed)
     actuation_points(params, th_p, th_1) -> dict of base-frame points
     contact_points(params, th_p, th_1, l_q) -> (x_p, x_q)
-    th_qc(params, th_p), l_q_at(params, th_p)             [note 4, Eq. 16]
+    th_qc(params, th_p), l_q_at(params, th_p)             [reading R4, Eq. 16]
     energy / gradient / hessian / transmission(params, th_p, th_1, rho0, state, l_q)
 """
 from __future__ import annotations
@@ -81,7 +81,7 @@ _STATE_FLAGS = {0: (0.0, 0.0), 1: (1.0, 0.0), 2: (1.0, 1.0)}
 
 def paper_params(mechanism: str = "a") -> dict:
     """The paper's finger (Sects. 3.1, 3.3.2) in SI units, torsional
-    stiffnesses read as N*mm/rad (note 2), for Fig. 5's mechanism a-d (note 10).
+    stiffnesses read as N*mm/rad (reading R2), for Fig. 5's mechanism a-d (reading R10).
     Written out here independently of ``core.model.design``."""
     mm = 1e-3
     nmm = 1e-3  # 1 N*mm/rad in N*m/rad
@@ -201,7 +201,7 @@ def _derive():
     th_1_min = sp.acos(cos_lim(sp.Abs(c - b)))
     th_1_max = sp.acos(cos_lim(b + c))
 
-    # --- 2. actuation loop as points (note 12) -------------------------------
+    # --- 2. actuation loop as points (reading R12) -------------------------------
     alpha = sp.atan2(g, e)
     gamma = sp.pi / 2 - sp.atan2(l_x, l_y)
     l = sp.sqrt(l_x**2 + l_y**2)
@@ -258,7 +258,7 @@ def _derive():
          + half * P["k_rho"] * (rho - rho0)**2
          + s_p * half * P["k_c_p"] * _dot(dp, dp)
          + s_q * half * P["k_c_q"] * _dot(dq, dq))
-    # th_qc of note 4 (relative to the first phalanx) and l_q at th_p
+    # th_qc of reading R4 (relative to the first phalanx) and l_q at th_p
     th_qc = sp.atan2(P["y_qc"] - m * sp.sin(th_p), P["x_qc"] - m * sp.cos(th_p)) - th_p
     l_q_at = sp.sqrt((P["x_qc"] - m * sp.cos(th_p))**2 + (P["y_qc"] - m * sp.sin(th_p))**2)
 
@@ -478,7 +478,7 @@ def th_q(params, th_1_):
 
 
 def th_qc(params, th_p_):
-    """Note 4: th_q at which the second phalanx reaches q_c, relative to phalanx 1."""
+    """Reading R4: th_q at which the second phalanx reaches q_c, relative to phalanx 1."""
     return np.asarray(_call("th_qc", params, th_p_), dtype=float)[()]
 
 

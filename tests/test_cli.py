@@ -323,12 +323,14 @@ def test_error_study_variants_summary(tmp_path):
 def test_check_prints_the_diagnostics():
     result = finger("check", PAPER, "-m", "a")
     assert result.exit_code == 0, result.output
-    # workspace of Eq. (12) from the stated lengths (notes reading 7), computed here
+    # workspace of Eq. (12) from the stated lengths (reading R7, docs/reading.md), computed here
     a, b, c, d = math.hypot(54, 10), 8.0, 54.0, 19.0
     lo = math.acos((a * a + d * d - (c - b) ** 2) / (2 * a * d))
     hi = math.acos((a * a + d * d - (b + c) ** 2) / (2 * a * d))
     assert f"[{lo:.4f}, {hi:.4f}] rad" in result.stdout
     assert "[0.9818, 1.8177]" in result.stdout  # the paper's printed range beside it
+    # each reading the diagnostics apply is cited by its ID in the project's own docs
+    assert "reading R7, docs/reading.md" in result.stdout and "reading R8, docs/reading.md" in result.stdout
     assert f"th_pc = {math.atan2(20, 15):.4f} rad" in result.stdout
     assert "l_p = 25.000 mm" in result.stdout
     assert "rho0 = 21.637, 25.663 mm" in result.stdout

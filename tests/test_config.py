@@ -50,7 +50,7 @@ def test_paper_base_finger_is_mechanism_a(paper):
 
 def test_paper_spot_values(paper):
     a, b, c, d = (paper.mechanisms[m].design for m in MECHANISMS)
-    assert a.k_1 == pytest.approx(1e-3)  # 1 N*mm/rad, notes reading 2
+    assert a.k_1 == pytest.approx(1e-3)  # 1 N*mm/rad, reading R2 (docs/reading.md)
     assert a.phi == pytest.approx(math.radians(134.5))
     assert a.th_p0 == pytest.approx(math.pi / 4) and a.th_10 == pytest.approx(math.pi / 2)
     assert a.e == pytest.approx(6e-3) and a.c == pytest.approx(54e-3)

@@ -1,4 +1,4 @@
-"""Design diagnostics (issue 6) on the paper's four mechanisms and on designs made to fail."""
+"""Design diagnostics on the paper's four mechanisms and on designs made to fail."""
 import json
 import math
 
@@ -14,7 +14,7 @@ from core.model.errors import WorkspaceExit
 from core.model.mechanism import event_values, four_bar_workspace
 from core.model.qg2011 import actuator_length, contact_points, distal_angle, four_bar
 
-GRID = np.linspace(15e-3, 35e-3, 201)  # [m] the paper's sweep (reading 11)
+GRID = np.linspace(15e-3, 35e-3, 201)  # [m] the paper's sweep (reading R11)
 #: Fig. 5 as the paper describes it: (a), (b) close one phalanx at a time, (c) nearly so
 #: ("slight coupling"), (d) closes both phalanges together.
 PAPER_CLASSES = {"a": "sequential", "b": "sequential", "c": "coupled", "d": "simultaneous"}
@@ -123,8 +123,8 @@ def test_workspace_exit_inside_the_sweep():
     """q_c where the second phalanx never points (th_qc beyond the range of th_q): th_1
     runs down to the four-bar's lower bound near 27.69 mm; the exit rho0 is where the
     equilibrium path ends, located between the last solved grid point and the next.
-    (q_c = (25, 45) mm, used before, is reached at 27.627 mm just before the fold: the
-    0.1 mm grid step used to hide that contact.)"""
+    (This q_c is chosen well clear of the path: q_c = (25, 45) mm would be reached at
+    27.627 mm, just before the fold, and a 0.1 mm grid step can step over that contact.)"""
     design = paper_design("a").replace(x_qc=0.020, y_qc=0.036)
     d = diagnose_design(design, GRID)
     assert d.workspace_exit and d.failure.startswith("WorkspaceExit")

@@ -13,7 +13,7 @@ from core.model.stepper import QSMStepper
 from tests.conftest import MECHANISMS
 
 GRID = np.linspace(0.015, 0.035, 201)  # Sect. 3.3.2
-TOL = 1e-12  # issue 5: the fast path equals the reference path to 1e-12
+TOL = 1e-12  # the fast path equals the reference path to 1e-12
 
 
 @pytest.fixture(scope="module")

@@ -1,6 +1,6 @@
 """core.model.layout: the drawn finger satisfies the paper's equations.
 
-The construction follows reading 12 of the notes. These tests check it against
+The construction follows reading R12 (docs/reading.md). These tests check it against
 the closed forms it must agree with: constant link lengths, Eq. (14) for the
 actuator, Eq. (12) for the four-bar angles, Eq. (16) for the contact points,
 and an independent circle-intersection construction of the four-bar.
@@ -38,7 +38,7 @@ def test_link_lengths_constant_along_a_sweep(p):
         for name, length in want.items():
             assert abs(got[name] - length) < TOL, (name, th_p, th_1)
         assert abs(got["n"] - n) < TOL
-        # the ground point does not move and sits l from O (reading 12)
+        # the ground point does not move and sits l from O (reading R12)
         assert abs(math.hypot(*layout.joint_positions(th_p, th_1, p)["ground"]) - p[I_L]) < TOL
 
 
@@ -98,7 +98,7 @@ def test_contact_points_equal_eq16(p):
 
 def test_contacts_touch_the_object_at_the_contact_angles(p):
     """At th_p = th_pc the first phalanx passes through p_c; at th_q = th_qc(th_p), with
-    l_q(th_p), the second phalanx passes through q_c (readings 4 and 5)."""
+    l_q(th_p), the second phalanx passes through q_c (readings R4 and R5)."""
     th_pc = p[I_THPC]
     j = layout.joint_positions(th_pc, 1.5, p)
     np.testing.assert_allclose(j["x_p"], j["p_c"], rtol=0, atol=TOL)

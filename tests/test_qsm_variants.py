@@ -1,4 +1,4 @@
-"""QSM variants (issue 6) against the exact KSM and against hand-made steps.
+"""QSM variants against the exact KSM and against hand-made steps.
 
 The reference everywhere is the exact KSM with located contact events
 (``ksm_sweep(p, grid, exact=True).grid_only()``); its own th_p error is below
@@ -19,7 +19,7 @@ from core.model.statics import residual
 from core.model.stiffness import generalized_stiffness, transmission
 from core.variant_study import ERROR_FLOOR_RAD, fit_order, fitted_orders, run_variant_error_study
 
-START, STOP = 15e-3, 35e-3  # [m] the paper's sweep (reading 11)
+START, STOP = 15e-3, 35e-3  # [m] the paper's sweep (reading R11)
 
 
 def errors(p, step, variant):

@@ -176,6 +176,12 @@ def test_paper_vs_tool_lists_every_erratum_and_computed_values(built):
     errata = tables.read_errata(Path(__file__).resolve().parents[1] / "docs" / "errata.md")
     for e in errata:
         assert f"<td>{e['id']}</td>" in html
+    # the readings without an erratum, by their IDs in docs/reading.md, which the note names
+    headings = re.findall(r"^### (R\d+)$", (Path(__file__).resolve().parents[1] / "docs" / "reading.md")
+                          .read_text(encoding="utf-8"), re.M)
+    for rid in ("R5", "R6", "R9", "R12 (φ)"):
+        assert f"<td>{rid}</td>" in html and rid.split()[0] in headings
+    assert "R1.. are the readings of docs/reading.md" in html
     p = load_config(built["config"]).mechanisms["a"].design.as_vector()
     lo, hi = qg2011.four_bar_workspace(p)
     assert f"{lo:.4f} ≤ θ1 ≤ {hi:.4f} rad" in html and "0.9818 ≤ θ1 ≤ 1.8177 rad" in html
@@ -248,7 +254,7 @@ def test_variant_section_quotes_the_variant_summary(built):
     assert facts["variants.target.cost_ratio"]["text"] == f"{ec['cost_ratio_to_paper']:.2f}"
     ratio = ec["time_per_step_s"] / paper["time_per_step_s"]
     assert ec["cost_ratio_to_paper"] == pytest.approx(ratio, rel=1e-12)
-    # issue 6's target at 0.2 mm (100 steps): below 1e-6 rad over the whole sweep
+    # the variants' target at 0.2 mm (100 steps): below 1e-6 rad over the whole sweep
     assert ec["max_error_theta_p_rad"] < 1e-6 < paper["max_error_theta_p_rad"]
     cells = _cells(html)
     for r in records:

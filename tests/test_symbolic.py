@@ -10,8 +10,7 @@ Two groups of tests:
   [0.5, 1.3], rho0 in [15, 35] mm, l_q in [20, 40] mm), for Fig. 5's mechanisms
   and the three contact states (0 none, 1 p only, 2 p and q), to 1e-9 relative
   entry by entry; entries that are ~0 are compared absolutely against the size
-  of the whole quantity (1e-12 times its largest entry).  Model and reference
-  agreed to better than 1e-10 relative, entry by entry, when this was written.  ``test_model_hand_case`` pins the
+  of the whole quantity (1e-12 times its largest entry).  ``test_model_hand_case`` pins the
   model to numbers that need no reference at all.
 
 Units: SI and radians throughout (lengths m, torsional stiffness N*m/rad).
@@ -98,7 +97,7 @@ def test_reference_rest_values_by_hand():
                     - 2 * r_1 * l * math.cos(tp) - 2 * d_1 * l * math.cos(tp - t1))
     assert rho == pytest.approx(REST_RHO, abs=1e-15)
     assert R.rho(p, math.pi / 4, math.pi / 2) == pytest.approx(REST_RHO, abs=1e-15)
-    # the fixed end of note 12: about (5.88, 31.47) mm
+    # the fixed end of reading R12: about (5.88, 31.47) mm
     fixed = R.actuation_points(p, math.pi / 4, math.pi / 2)["fixed_end"]
     np.testing.assert_allclose(fixed / mm, (5.882, 31.471), atol=1e-3)
 
@@ -117,7 +116,7 @@ def test_reference_workspace_note7():
 
 
 def test_reference_matches_eq14_eq15():
-    """Note 12's point layout gives Eq. (14), and its derivative Eq. (15)."""
+    """Reading R12's point layout gives Eq. (14), and its derivative Eq. (15)."""
     for mech in ("a", "c"):
         assert R.check_eq14(R.paper_params(mech), n=500, seed=1) < 1e-15
 

@@ -79,8 +79,8 @@ def _raise_for(status: int, rho0: float, p: np.ndarray, iterations=0, residual=m
 def ksm_rows(design, rho0s, *, exact: bool = True, psi_start=None) -> np.ndarray:
     """The rows (``ksm.C_*`` layout) of ``ksm_sweep``, without its derived columns.
 
-    For callers that only need the angles: a 10^5-point sweep's derived columns
-    take ~40 MB more.
+    For callers that only need the angles: the derived columns take several times
+    the memory of the rows.
     """
     p = design_vector(design)
     rho0s = np.ascontiguousarray(rho0s, dtype=np.float64)

@@ -115,7 +115,7 @@ def complete(p: np.ndarray) -> None:
 
 def paper_design(mechanism: str = "a") -> FingerDesign:
     """The paper's finger (Sects. 3.1, 3.3.2) with the stiffnesses of Fig. 5's
-    mechanism (a)-(d), read as ``shared/notes/reading-the-paper.md`` says
+    mechanism (a)-(d), read as ``docs/reading.md`` says (R2, R3, R10)
     (torsional stiffnesses in N*mm/rad). For tests and examples; the CLI reads
     the same numbers from ``configs/paper.yaml``."""
     mm, nmm = 1e-3, 1e-3

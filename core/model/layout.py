@@ -1,8 +1,8 @@
 """Where every joint of the finger is, at a configuration psi = (th_p, th_1).
 
-Fig. 2b of the paper (the finger's geometry) was lost in extraction. This
-module rebuilds the planar layout from the equations it must satisfy, as
-reading 12 of ``shared/notes/reading-the-paper.md`` says:
+The paper gives the finger's geometry as a drawing (Fig. 2b) and the lengths
+of Sect. 3.1, not as point positions. This module rebuilds the planar layout
+from the equations it must satisfy, as reading R12 of ``docs/reading.md`` says:
 
 * the base joint th_p at the origin O; the proximal phalanx along th_p, with
   its joint to the second phalanx (joint th_q) at m = h + e from O;
@@ -91,9 +91,9 @@ def joint_positions(th_p: float, th_1: float, p: np.ndarray, *,
     """Every joint of the finger at psi = (th_p, th_1) [rad], as ``JOINTS`` -> (x, y) [m].
 
     ``distal_length`` is the drawn length of the second phalanx [m] (the paper's
-    drawing dimension n, reading 9); by default it reaches the second object
+    drawing dimension n, reading R9); by default it reaches the second object
     point at the first contact, l_q(th_pc). ``l_q`` places x_q on the second
-    phalanx [m] (frozen at the second contact, reading 5); by default the same
+    phalanx [m] (frozen at the second contact, reading R5); by default the same
     l_q(th_pc). NaN positions outside the four-bar workspace (Eq. 12 has no
     solution there).
     """

@@ -44,9 +44,8 @@ W_KPSI, W_PSI0, W_KLAM, W_LAM0, W_KACT, W_KCON, W_ANCHOR = range(11, 18)
 # Solver scratch, sized by N_PSI and N_CONTACT only: the solvers write here so
 # that a Newton iteration or a QSM step allocates nothing.
 W_KTERMS, W_VEC, W_CSYS = range(18, 21)
-# Appended after the scratch so the indices above stay put: cos and sin of each
-# frame angle, computed by ``fill_kinematics`` anyway, so that the contact terms
-# of S, K_M and Eq. 22 do not evaluate them again.
+# Cos and sin of each frame angle, computed by ``fill_kinematics`` anyway, so that
+# the contact terms of S, K_M and Eq. 22 do not evaluate them again.
 W_FRAME_CS = 21
 N_KTERMS = 6  # K_psi, K_l, K_rho, K_Et, K_En, K_M (stiffness.stiffness_terms_into)
 N_VEC = 5  # scratch vectors of length N_PSI (see ``new_workspace``)
@@ -75,7 +74,7 @@ def four_bar_workspace(p):
     Eq. (12) needs both triangles (a, d, r) and (b, c, r) to exist:
     max(|c - b|, |a - d|) <= r <= min(b + c, a + d). The paper prints
     0.9818 <= th_1 <= 1.8177; the stated lengths give about 0.922..1.797
-    (reading 7 of ``shared/notes/reading-the-paper.md``).
+    (reading R7 of ``docs/reading.md``).
     """
     a, b, c, d = p[I_A], p[I_B], p[I_C], p[I_D]
     r_lo = max(abs(c - b), abs(a - d))
@@ -332,7 +331,7 @@ def first_contact_angle(p):
 
 @njit(cache=True)
 def second_contact_angle(th_p, p):
-    """th_qc(th_p) [rad], relative to the first phalanx (reading 4 of the notes):
+    """th_qc(th_p) [rad], relative to the first phalanx (reading R4, docs/reading.md):
     atan2(y_qc - m sin th_p, x_qc - m cos th_p) - th_p.
 
     The printed formula omits ``- th_p`` (it gives the absolute direction),
@@ -458,7 +457,7 @@ def state_after(idx, state):
 
 @njit(cache=True)
 def frozen_l_q(th_p, th_1, p):
-    """l_q to freeze when the second contact is established at (th_p, th_1) [m] (reading 5)."""
+    """l_q to freeze when the second contact is established at (th_p, th_1) [m] (reading R5)."""
     return second_contact_distance(th_p, p)
 
 
@@ -546,7 +545,7 @@ def fill_kinematics(th_p, th_1, p, l_q, ws):
     workspace, where Eq. (12) has no solution.
     """
     # Inlined, passing only the 12 kinematic arrays on: a compiled call taking
-    # the whole 22-array workspace costs ~0.1 us in reference counting alone.
+    # the whole 22-array workspace reference-counts every array it is passed.
     return _fill_kinematics(th_p, th_1, p, l_q, ws[0], ws[1], ws[2], ws[3], ws[4], ws[5],
                             ws[6], ws[7], ws[8], ws[9], ws[10], ws[21])
 

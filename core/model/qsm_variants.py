@@ -9,7 +9,7 @@ independent options, combined freely:
   event function (th_p - th_pc, then th_q - th_qc; ``mechanism.event_values``)
   crosses zero *along the variant's own step path* is located by Illinois
   regula falsi, to ``EVENT_RHO0_TOL``. The step is split there: the contact is
-  switched on at the event (l_q frozen there, reading 5), the event is written
+  switched on at the event (l_q frozen there, reading R5), the event is written
   as a row of its own (is_event = 1, as in the exact KSM), and the rest of the
   step runs with the new springs. No penetration enters.
 * ``corrector``: after the predictor, one Newton iteration on S(psi, rho0) = 0

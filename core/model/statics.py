@@ -126,7 +126,7 @@ def residual_into(psi, rho0, ws, S):
 
 @njit(cache=True)
 def energy_from_workspace(psi, rho0, ws):
-    """Total potential energy V [J] (shared/notes/reading-the-paper.md), kinematics filled."""
+    """Total potential energy V [J] (docs/reading.md, "Ground truth for every derivative"), kinematics filled."""
     lam, rho, x = ws[0], ws[3], ws[6]
     k_psi, psi0, k_lam, lam0, k_act, k_con, anchor = ws[11], ws[12], ws[13], ws[14], ws[15], ws[16], ws[17]
     v = 0.0

@@ -40,7 +40,8 @@ def _advance(x, p, ws, T, drho0, rho0_new):
 
 
 class QSMStepper:
-    """Advance the paper's QSM one rho0 increment per call (about 2 us per call from Python).
+    """Advance the paper's QSM one rho0 increment per call, cheap enough for a control loop
+    driven from Python (its cost per call: ``make bench``, quoted in the README).
 
     ``design``: a ``FingerDesign`` or its vector. Without ``psi`` the stepper
     starts from the exact KSM equilibrium at ``rho0`` (contact state and l_q

@@ -212,9 +212,8 @@ def gather(config: StudyConfig, out_dir: Path, *, overwrite: bool = False,
 def release_free_memory() -> None:
     """Hand the heap's free memory back to the system (glibc's ``malloc_trim``; a no-op
     elsewhere). glibc keeps freed heap blocks resident (large temporary arrays too, once
-    its mmap threshold has grown), so the figures were drawn on top of up to ~100 MB
-    that nothing used: a warm report peaked at 430-490 MB from run to run, 430 MB with
-    these two trims (~50 ms each)."""
+    its mmap threshold has grown), so without the trim the figures are drawn on top of
+    memory that nothing uses, and the report's peak varies from run to run."""
     import ctypes
     import gc
 
@@ -226,7 +225,7 @@ def release_free_memory() -> None:
 
 
 # The columns of the QSM runs Fig. 6 and its facts use: the 10^5-row runs are read
-# without the other ~40 columns (about 35 MB each).
+# without the others.
 QSM_COLUMNS_USED = ("rho0", "theta_p", "theta_q", "theta_qc", "l_q", "contact_state",
                     "ksm_contact_state", "err_theta_p")
 
@@ -494,7 +493,7 @@ def fig5_text(facts, data) -> str:
             f"the path ends at ({f[k + 'end_theta_p']}, {f[k + 'end_theta_q']}), reaching {f[k + 'beyond_theta_pc']} "
             f"beyond θpc, and passes within {f[k + 'distance_to_point']} of the point.{said}</li>")
     return (f"The areas are computed from the contact conditions of Sect. 3.3.1 on a grid (θp ≥ θpc; "
-            f"θq ≥ θqc(θp), reading 4): white no contact, pale grey first contact, dark grey both. "
+            f"θq ≥ θqc(θp), reading R4): white no contact, pale grey first contact, dark grey both. "
             f"The point (θpc, θqc) = ({f['fig5.theta_pc']}, {f['fig5.theta_qc']}). θq is relative to the first "
             f"phalanx. The inset zooms on the point.<ul>{''.join(items)}</ul>")
 
@@ -530,7 +529,7 @@ def fig6_text(facts, data) -> str:
 def finger_text(data) -> str:
     """Caption of the finger drawing."""
     return ("The finger drawn from the geometric construction of every joint (<code>core.model.layout</code>, "
-            "reading 12): proximal phalanx (blue) with the pivot of link d at (e, g) in its frame, the four-bar "
+            "reading R12, docs/reading.md): proximal phalanx (blue) with the pivot of link d at (e, g) in its frame, the four-bar "
             "a (grey), b (orange), c (green), d (red), the actuator ρ (thick blue) from its fixed end to its "
             "attachment on the line of d, the object points p_c, q_c (grey squares) and the finger's contact "
             f"points x_p, x_q (stars), at the open configuration, at each contact event and at the end of the sweep. "

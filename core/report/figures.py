@@ -111,7 +111,7 @@ def plot_fig4(run, *, ax=None, title=None):
 def contact_state_map(th_p: np.ndarray, th_q: np.ndarray, p: np.ndarray) -> np.ndarray:
     """Contact state (0, 1, 2) at each (th_p, th_q) [rad]: the model's own rule of
     Sect. 3.3.1 (first contact where th_p >= th_pc, both where also th_q >= th_qc(th_p),
-    reading 4), ``core.model.qg2011.state_of_angles``."""
+    reading R4), ``core.model.qg2011.state_of_angles``."""
     return np.vectorize(state_of_angles, excluded={2})(th_p, th_q, p)
 
 

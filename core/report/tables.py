@@ -151,7 +151,7 @@ def fig5_facts(facts: Facts, ksm: dict, designs: dict, diagnostics: dict) -> Non
     th_pc = any_p[I_THPC]
     th_qc = qg2011.second_contact_angle(th_pc, any_p)
     facts.add("fig5.theta_pc", th_pc, ".4f", "rad", source="config: atan2(y_pc, x_pc)")
-    facts.add("fig5.theta_qc", th_qc, ".4f", "rad", source="config: th_qc(th_pc), reading 4")
+    facts.add("fig5.theta_qc", th_qc, ".4f", "rad", source="config: th_qc(th_pc), reading R4")
     for name, df in ksm.items():
         src = f"ksm_{name}.parquet"
         f = lambda key, *a, **k: facts.add(f"fig5.{name}.{key}", *a, source=src, **k)  # noqa: E731
@@ -317,7 +317,7 @@ def computed_readings(data, facts: Facts) -> dict:
     """The tool's side of each erratum / reading, computed: id -> (printed, tool, check).
 
     Ids are those of docs/errata.md (E1..) and, for readings without an
-    erratum, 'reading N' of the notes. Values for the figures' mechanism."""
+    erratum, those of docs/reading.md (R1..). Values for the figures' mechanism."""
     from core.model.design import I_BETA
 
     name = data.figure_mechanism
@@ -385,23 +385,23 @@ def computed_readings(data, facts: Facts) -> dict:
                  "G = dλ/dψ is 3x2 and cannot multiply the four contact force components")
     second = first_row_in(df, 2)
     if second is not None:
-        out["reading 5"] = ("l_q from θp^q (Sect. 3.2.3)",
+        out["R5"] = ("l_q from θp^q (Sect. 3.2.3)",
                             f"l_q frozen at the second contact: {facts.add('paper.l_q', _col(df, 'l_q')[second], '.3f', 'mm', scale=MM)} "
                             f"at θp^q = {_col(df, 'theta_p')[second]:.4f} rad; l_p = {p[I_LP] * MM:.3f} mm",
                             "as the text says; Eq. (16) with constant l_q")
-    out["reading 6"] = ("k_i ← k_c when established (Sect. 3.3.1, Eq. 19)",
+    out["R6"] = ("k_i ← k_c when established (Sect. 3.3.1, Eq. 19)",
                         "isotropic spring anchored at the contact point, f = -k_c (x - x_c), zero before",
                         "established when θp ≥ θpc, then θq ≥ θqc(θp)")
     out["Sect. 3.3.1"] = ("contact tested at the end of each step (Sect. 3.3.1)",
                         "KSM: each event located by root finding and inserted as a row; QSM: the paper's end-of-step test",
                         "Fig. 6 shows the QSM's error from it; the KSM reference is exact")
-    out["reading 9"] = ("n = 30 mm among the link lengths (Sect. 3.1)",
+    out["R9"] = ("n = 30 mm among the link lengths (Sect. 3.1)",
                         f"drawing only: the second phalanx is drawn {data.distal_length * MM:g} mm long",
                         "n appears in no equation")
     j = layout.joint_positions(float(df["theta_p"].iloc[0]), float(df["theta_1"].iloc[0]), p)
     b_vec, axis = j["b_c"] - j["distal"], j["tip"] - j["distal"]
     angle_b = math.degrees(math.acos(float(b_vec @ axis) / (np.hypot(*b_vec) * np.hypot(*axis))))
-    out["reading 12 (φ)"] = (f"φ = {math.degrees(p[I_PHI]):.1f} deg (Sect. 3.1), θq = θ2 + φ - π",
+    out["R12 (φ)"] = (f"φ = {math.degrees(p[I_PHI]):.1f} deg (Sect. 3.1), θq = θ2 + φ - π",
                              "θq = θ2 + φ - π as printed; the drawn angle between b and the second phalanx's axis is "
                              + facts.add("paper.angle_b_axis", angle_b, ".1f", "deg"),
                              f"not φ, because link a is tilted by atan(g/h) = {math.degrees(math.atan2(p[I_G], p[I_H])):.1f} deg")
@@ -425,7 +425,7 @@ def paper_vs_tool_table(data, facts: Facts, errata: list[dict]) -> Table:
         if key not in seen:
             rows.append([key, "", printed, tool, check])
     note = ("Ids E1.. are the entries of docs/errata.md (each with its derivation, evidence and test); "
-            "'reading N' are the readings of the project's notes (shared/notes/reading-the-paper.md). "
+            "R1.. are the readings of docs/reading.md, the project's reading of the paper (doi:10.5194/ms-2-73-2011). "
             f"Values computed for mechanism ({data.figure_mechanism}) of the config.")
     return Table("Paper vs tool: every erratum and reading applied",
                  ["#", "where", "paper prints", "tool uses", "kind / computed check"], rows, note)

@@ -1,4 +1,4 @@
-"""Figures of the QSM variant error study (issue 6), from the records of
+"""Figures of the QSM variant error study, from the records of
 ``core.variant_study.run_variant_error_study``.
 
 Each ``plot_*`` function draws into ``ax`` (a new figure when omitted) and
