@@ -43,3 +43,16 @@ def deleting(dotted: str):
             node = node[p]
         del node[last]
     return mutate
+
+
+# --- a real browser ------------------------------------------------------------
+@pytest.fixture(scope="session")
+def chromium():
+    """Path of headless Chromium for the ``browser`` tests; they skip, saying why, without it."""
+    from tests.browser import find_chromium
+
+    path = find_chromium()
+    if path is None:
+        pytest.skip("Chromium not found: install Debian's `chromium` package (.ci/run does) "
+                    "or set FINGER_CHROMIUM to a Chromium binary")
+    return path

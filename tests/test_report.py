@@ -380,3 +380,40 @@ def test_cli_report_on_the_papers_config(tmp_path):
     assert facts["fig6.0.2um.steps"]["text"] == "100000"
     assert facts["fig4.first_contact_rho0"]["text"] == "21.637 mm"
     assert facts["fig4.second_contact_rho0"]["text"] == "25.663 mm"
+
+
+# --- the page in a real browser ---------------------------------------------------
+#: The report `make report` writes; checked too when it is there.
+OUTPUTS_PAGE = Path(__file__).resolve().parents[1] / "outputs" / "report" / "index.html"
+
+
+def look_at_in_a_browser(page: Path, chromium: str):
+    """Load ``page`` in headless Chromium: every image decodes, the console stays
+    clean, and a full-page screenshot 1280 px wide is saved next to the page."""
+    from PIL import Image
+
+    from tests.browser import WIDTH, load_page
+
+    view = load_page(page, page.parent / "screenshot.png", chromium)
+    assert [i["src"] for i in view.images] == re.findall(r'<img src="([^"]+)"', page.read_text(encoding="utf-8"))
+    assert view.images and view.broken_images == [], view.broken_images
+    assert view.errors == []
+    with Image.open(view.screenshot) as shot:
+        assert shot.size == (WIDTH, view.height)
+        # a rendered page, not a blank one: the figures alone are taller than two windows
+        assert view.height > 2 * 800 and len(shot.convert("L").getcolors(1 << 16)) > 16
+    return view
+
+
+@pytest.mark.browser
+def test_report_reads_in_a_browser(built, chromium):
+    view = look_at_in_a_browser(built["page"], chromium)
+    stems = build.page_figures(load_config(built["config"]), built["out"])
+    assert {f"{stem}.png" for stem in stems} | {"grasp.gif"} == {i["src"] for i in view.images}
+
+
+@pytest.mark.browser
+def test_generated_report_in_outputs_reads_in_a_browser(chromium):
+    if not OUTPUTS_PAGE.is_file():
+        pytest.skip("no outputs/report/index.html: `make report` writes it")
+    look_at_in_a_browser(OUTPUTS_PAGE, chromium)
