@@ -176,6 +176,12 @@ def test_paper_vs_tool_lists_every_erratum_and_computed_values(built):
     errata = tables.read_errata(Path(__file__).resolve().parents[1] / "docs" / "errata.md")
     for e in errata:
         assert f"<td>{e['id']}</td>" in html
+    # the readings without an erratum, by their IDs in docs/reading.md, which the note names
+    headings = re.findall(r"^### (R\d+)$", (Path(__file__).resolve().parents[1] / "docs" / "reading.md")
+                          .read_text(encoding="utf-8"), re.M)
+    for rid in ("R5", "R6", "R9", "R12 (φ)"):
+        assert f"<td>{rid}</td>" in html and rid.split()[0] in headings
+    assert "R1.. are the readings of docs/reading.md" in html
     p = load_config(built["config"]).mechanisms["a"].design.as_vector()
     lo, hi = qg2011.four_bar_workspace(p)
     assert f"{lo:.4f} ≤ θ1 ≤ {hi:.4f} rad" in html and "0.9818 ≤ θ1 ≤ 1.8177 rad" in html
@@ -248,7 +254,7 @@ def test_variant_section_quotes_the_variant_summary(built):
     assert facts["variants.target.cost_ratio"]["text"] == f"{ec['cost_ratio_to_paper']:.2f}"
     ratio = ec["time_per_step_s"] / paper["time_per_step_s"]
     assert ec["cost_ratio_to_paper"] == pytest.approx(ratio, rel=1e-12)
-    # issue 6's target at 0.2 mm (100 steps): below 1e-6 rad over the whole sweep
+    # the variants' target at 0.2 mm (100 steps): below 1e-6 rad over the whole sweep
     assert ec["max_error_theta_p_rad"] < 1e-6 < paper["max_error_theta_p_rad"]
     cells = _cells(html)
     for r in records:
@@ -374,3 +380,40 @@ def test_cli_report_on_the_papers_config(tmp_path):
     assert facts["fig6.0.2um.steps"]["text"] == "100000"
     assert facts["fig4.first_contact_rho0"]["text"] == "21.637 mm"
     assert facts["fig4.second_contact_rho0"]["text"] == "25.663 mm"
+
+
+# --- the page in a real browser ---------------------------------------------------
+#: The report `make report` writes; checked too when it is there.
+OUTPUTS_PAGE = Path(__file__).resolve().parents[1] / "outputs" / "report" / "index.html"
+
+
+def look_at_in_a_browser(page: Path, chromium: str):
+    """Load ``page`` in headless Chromium: every image decodes, the console stays
+    clean, and a full-page screenshot 1280 px wide is saved next to the page."""
+    from PIL import Image
+
+    from tests.browser import WIDTH, load_page
+
+    view = load_page(page, page.parent / "screenshot.png", chromium)
+    assert [i["src"] for i in view.images] == re.findall(r'<img src="([^"]+)"', page.read_text(encoding="utf-8"))
+    assert view.images and view.broken_images == [], view.broken_images
+    assert view.errors == []
+    with Image.open(view.screenshot) as shot:
+        assert shot.size == (WIDTH, view.height)
+        # a rendered page, not a blank one: the figures alone are taller than two windows
+        assert view.height > 2 * 800 and len(shot.convert("L").getcolors(1 << 16)) > 16
+    return view
+
+
+@pytest.mark.browser
+def test_report_reads_in_a_browser(built, chromium):
+    view = look_at_in_a_browser(built["page"], chromium)
+    stems = build.page_figures(load_config(built["config"]), built["out"])
+    assert {f"{stem}.png" for stem in stems} | {"grasp.gif"} == {i["src"] for i in view.images}
+
+
+@pytest.mark.browser
+def test_generated_report_in_outputs_reads_in_a_browser(chromium):
+    if not OUTPUTS_PAGE.is_file():
+        pytest.skip("no outputs/report/index.html: `make report` writes it")
+    look_at_in_a_browser(OUTPUTS_PAGE, chromium)
