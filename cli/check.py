@@ -29,8 +29,12 @@ def command(config, mechanisms):
       finger check configs/paper.yaml
     """
     from core.config import load_config
+    from core.linkage_config import is_linkage_file
     from core.studies import PAPER_WORKSPACE, check_config, step_label
 
+    if is_linkage_file(config):
+        from cli import linkage
+        return linkage.check(config, mechanisms)
     cfg = load_config(config)
     checks = check_config(cfg, mechanisms)
     sweep = cfg.sweep

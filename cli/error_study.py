@@ -70,8 +70,14 @@ def command(config, mechanism, steps, variants, variant_runs, out, overwrite):
       finger error-study --steps 0.2mm,20um,2um --variants paper,event,corrector,heun,event+corrector
     """
     from core.config import load_config
+    from core.linkage_config import is_linkage_file
     from core.studies import default_config_path, error_study, error_study_ticks
 
+    if config is not None and is_linkage_file(config):
+        from cli import linkage
+        if variants:
+            raise click.UsageError("--variants: a linkage config runs the paper's QSM only")
+        return linkage.error_study(config, mechanism, steps, out, overwrite)
     folder, overwrite = resolve_output(out, overwrite)
     cfg = load_config(config if config is not None else default_config_path())
     total = error_study_ticks(cfg, mechanism, steps, variants, variant_runs)

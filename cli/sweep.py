@@ -81,6 +81,7 @@ def command(config, mechanisms, model, steps, variant, switching, out, overwrite
       finger sweep configs/paper.yaml -m a --model qsm --step 0.2mm --variant event+corrector
     """
     from core.config import load_config
+    from core.linkage_config import is_linkage_file
     from core.studies import planned_sweep_files, sweep_study
 
     steps = [s for group in steps for s in group]
@@ -91,6 +92,9 @@ def command(config, mechanisms, model, steps, variant, switching, out, overwrite
     if switching is not None and model != "ksm":
         raise click.UsageError("--switching applies to --model ksm only (the QSM tests contacts "
                                "at the end of each step; its reference is the exact KSM)")
+    if is_linkage_file(config):
+        from cli import linkage
+        return linkage.sweep(config, mechanisms, model, steps, variant, switching, out, overwrite)
     folder, overwrite = resolve_output(out, overwrite)
     cfg = load_config(config)
     exact = switching != "paper"

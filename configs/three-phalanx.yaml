@@ -78,8 +78,8 @@ mechanisms:
 
 sweep:
   start: 0 deg
-  stop: 120 deg
-  points: 121
+  stop: 110 deg
+  points: 111
 
 qsm:
   steps: [1 deg, 0.1 deg]

@@ -75,6 +75,7 @@ class CompiledLinkage:
     mode_sign: float              # assembly mode (sign of det Phi_lambda)
     rest_gap: float               # loop-closure gap of the stated rest angles [m]
     values: dict                  # the description with this mechanism's overrides (raw YAML)
+    body_points: dict = field(default_factory=dict)  # body -> point -> (x, y) in its frame [m]
 
 
 @dataclass(frozen=True)
@@ -121,6 +122,9 @@ def load_linkage_config(path) -> LinkageStudyConfig:
     if not isinstance(mechanisms, dict):
         r.fail("mechanisms", "must be a mapping of mechanism name to overrides", mechanisms)
     sweep = r.sweep(data["sweep"], dimension)
+    # The base description first, so that its mistakes are named under ``linkage``;
+    # then each mechanism, whose mistakes (from its overrides) are named under its key.
+    r.compile("linkage", "", base, sweep)
     compiled = {}
     for name, over in mechanisms.items():
         key = f"mechanisms.{name}"
@@ -583,7 +587,7 @@ class _Builder:
             phalanges=tuple(self.phalanges), contacts=tuple(self.contacts),
             springs=self.names_partial["springs"], actuator=self.actuator["kind"])
         return CompiledLinkage(self.name, self.description, lk, names, psi_rest, wk.q.copy(), mode,
-                               gap, self.values)
+                               gap, self.values, self.bodies)
 
     def _cut_branches(self, lk, wk):
         """Shift each cut joint's angle by 2 pi k to the turn nearest its rest angle."""
@@ -605,3 +609,15 @@ class _Builder:
         if kind == "rotary":
             return statics.joint_angle(lk, wk, int(lk.act_index[0]))
         return 0.0
+
+
+def is_linkage_file(path) -> bool:
+    """Whether the config file at ``path`` describes a linkage (a top-level ``linkage:``).
+
+    Unreadable or malformed files answer False: the paper-config loader then reports them.
+    """
+    try:
+        file = str(path)
+        return is_linkage_document(_parse_yaml(_decode(_read_bytes(file), file), file))
+    except ConfigError:
+        return False

@@ -69,3 +69,19 @@ def statics_at(lk: Linkage, q, contact_state, contact_pt, u, mode_sign: float):
     T = np.empty(lk.psi_idx.shape[0])
     transmission_into(lk, wk, T)
     return V, wk.S.copy(), wk.K.copy(), T
+
+
+def qsm_rows(lk: Linkage, start_row: np.ndarray, mode_sign: float, us) -> np.ndarray:
+    """The paper's QSM rows along ``us`` from a KSM row at us[0] (its q, states, contact points)."""
+    us = np.ascontiguousarray(us, dtype=np.float64)
+    m, C = lk.tj_parent.shape[0], lk.ct_body.shape[0]
+    q = start_row[ksm.R_Q:ksm.R_Q + m]
+    mask = int(start_row[ksm.R_STATE])
+    wk = start_work(lk, q, [(mask >> c) & 1 for c in range(C)])
+    wk.contact_pt[:] = start_row[ksm.R_Q + m:ksm.R_Q + m + 2 * C].reshape(C, 2)
+    out = np.zeros((us.size, ksm.row_width(lk)))
+    psi0 = np.ascontiguousarray(q[lk.psi_idx])
+    n, status, k = qsm.sweep(lk, wk, us, psi0, mode_sign, out)
+    if status != ksm.OK:
+        _raise_for(status, float(us[min(k, us.size - 1)]), lk)
+    return out[:n].copy()

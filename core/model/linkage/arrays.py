@@ -107,7 +107,10 @@ class Work(NamedTuple):
     Statics: ``S`` [n], ``K`` [n, n]; ``vec`` [8, n] and ``mat`` [4, max(n, 2L), max(n, 2L) + n*n]
     are scratch. ``contact_pt`` [C, 2]: the frozen material point of each
     established stick contact, in its body's frame [m]. ``state`` [C]: 1 where
-    the contact is established.
+    the contact is established. ``q_keep`` [4, m]: saved q vectors (a trial that
+    leaves the workspace restores lambda from them). ``k_scale`` [C]: factor on
+    each contact's stiffness (1; lowered only while a released stick contact is
+    let go, ``ksm.let_go``).
     """
 
     q: np.ndarray
@@ -129,6 +132,7 @@ class Work(NamedTuple):
     contact_pt: np.ndarray
     state: np.ndarray
     q_keep: np.ndarray
+    k_scale: np.ndarray
 
 
 def n_coordinates(lk: Linkage) -> int:
@@ -148,7 +152,7 @@ def new_work(lk: Linkage) -> Work:
         mom2=np.zeros((B, n, n, 2)), S=np.zeros(n), K=np.zeros((n, n)),
         vec=np.zeros((8, n)), mat=np.zeros((4, side, side + n * n)),
         contact_pt=np.zeros((C, 2)), state=np.zeros(C, dtype=np.int64),
-        q_keep=np.zeros((4, m)),
+        q_keep=np.zeros((4, m)), k_scale=np.ones(C),
     )
 
 

@@ -220,9 +220,10 @@ def point_curvature(wk, b, x, y, a, c):
 
 
 @njit(cache=True)
-def derivatives(lk, wk):
+def derivatives(lk, wk, second=True):
     """E = dq/dpsi and Q2 = d2q/dpsi2 (G and its derivatives in lambda's rows) and the
-    body rates, at the closed configuration ``close_loops`` left in ``wk``.
+    body rates, at the closed configuration ``close_loops`` left in ``wk``; without
+    ``second``, E and the first-order rates only (enough for S, not for K_M).
 
     Returns False where Phi_lambda is singular (a fold of the linkage).
     """
@@ -242,7 +243,7 @@ def derivatives(lk, wk):
             for a in range(n):
                 wk.E[lk.lam_idx[k], a] = A[k, L2 + a]
     _body_rates(lk, wk)  # with Q2 = 0: the curvature of Phi at fixed lambda''
-    if L2 == 0:
+    if L2 == 0 or not second:
         return True
     A = _lambda_system(lk, wk, n * n)
     for c in range(lk.cut_a.shape[0]):
@@ -265,8 +266,9 @@ def derivatives(lk, wk):
 
 
 @njit(cache=True)
-def configure(lk, wk, psi, mode_sign):
-    """Pose ``wk`` at psi [rad] (lambda by loop closure from ``wk.q``) with every derivative.
+def configure(lk, wk, psi, mode_sign, second=True):
+    """Pose ``wk`` at psi [rad] (lambda by loop closure from ``wk.q``) with its derivatives
+    (the second ones too with ``second``).
 
     Returns False outside the workspace of the assembly mode ``mode_sign``.
     """
@@ -274,4 +276,4 @@ def configure(lk, wk, psi, mode_sign):
         wk.q[lk.psi_idx[a]] = psi[a]
     if not close_loops(lk, wk, mode_sign):
         return False
-    return derivatives(lk, wk)
+    return derivatives(lk, wk, second)

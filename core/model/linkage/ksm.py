@@ -15,7 +15,10 @@ event function g_c that crosses 0 upwards where its state changes:
   where its normal force turns tensile, and the sweep goes on.
 
 In exact mode the crossing is located by Illinois regula falsi on the
-equilibrium path and written as a row of its own; in paper mode the state
+equilibrium path and written as a row of its own (a released stick contact
+still carries a tangential force there, so the finger snaps to the
+equilibrium without it, followed by ``let_go``; the next rows are past the
+snap); in paper mode the state
 switches at the end of the step in which g_c crossed. A stick contact freezes
 its material point when established: the point of the contact line at the
 object point's distance from the line's origin (the paper's l_q, Sect. 3.2.3).
@@ -41,6 +44,8 @@ MAX_NEWTON = 60
 MAX_EVENTS_PER_POINT = 8
 EVENT_TOL = 5e-12  # event bracket width, relative to the sweep's range
 MIN_SUBSTEP = 5e-8  # smallest command increment tried, relative to the sweep's range
+STEP_FLOOR = 1e-13  # [rad] a Newton step this small is round-off: the point is converged
+LET_GO_STEPS = 16  # steps of the homotopy that releases a stick contact (``let_go``)
 
 R_U, R_EVENT, R_ITER, R_RES, R_STATE = range(5)
 R_Q = 5
@@ -79,6 +84,15 @@ def evaluate(lk, wk, psi, u, mode):
 
 
 @njit(cache=True)
+def residual_at(lk, wk, psi, u, mode):
+    """Configure at psi and fill S only (K_M is left as it was); returns (ok, |S|_inf)."""
+    if not configure(lk, wk, psi, mode, False):
+        return False, math.inf
+    statics_into(lk, wk, u, False)
+    return True, _max_abs(wk.S)
+
+
+@njit(cache=True)
 def _newton_step(lk, wk, d):
     """d = -K_M^-1 S; False where K_M is singular."""
     n = d.shape[0]
@@ -99,7 +113,9 @@ def newton(lk, wk, psi, u, mode):
     """Solve S(psi, u) = 0 in place from the guess ``psi``; then one more Newton step.
 
     Returns (status, iterations, |S|_inf [N*m]); on OK ``wk`` holds the
-    configuration, S and K_M at the solution.
+    configuration and S at the solution, and the K_M of the iterate before it
+    (the last step is the polishing one: evaluating K_M there again would cost a
+    second derivative pass per point for a matrix only the predictor uses).
     """
     n = psi.shape[0]
     tol = RESIDUAL_TOL * lk.scale[1]
@@ -122,7 +138,10 @@ def newton(lk, wk, psi, u, mode):
         for _ in range(40):
             for i in range(n):
                 trial[i] = psi[i] + step * d[i]
-            ok, new_norm = evaluate(lk, wk, trial, u, mode)
+            if converged:
+                ok, new_norm = residual_at(lk, wk, trial, u, mode)
+            else:
+                ok, new_norm = evaluate(lk, wk, trial, u, mode)
             if ok and (new_norm < norm or new_norm <= tol):
                 accepted = True
                 break
@@ -131,8 +150,10 @@ def newton(lk, wk, psi, u, mode):
                 break  # the polishing step would not lower |S|: keep the solution
             step *= 0.5
         if not accepted:
-            evaluate(lk, wk, psi, u, mode)
-            if converged:
+            ok, _ = evaluate(lk, wk, psi, u, mode)
+            if converged or _max_abs(d) <= STEP_FLOOR:
+                # |S| at its round-off floor: large contact forces can hold it above the
+                # tolerance while the Newton step is already below 1e-13 rad.
                 return OK, it, norm
             return NOT_CONVERGED, it, norm
         for i in range(n):
@@ -252,6 +273,26 @@ def switch_contact(lk, wk, c):
 
 
 @njit(cache=True)
+def let_go(lk, wk, c, psi, u, mode):
+    """Follow the snap of a stick contact c released with a tangential force left:
+    its stiffness is lowered to 0 in LET_GO_STEPS steps, each equilibrium continuing
+    the last, then the contact is released. Returns the status; psi is the new
+    equilibrium at u (``wk`` holds it)."""
+    status = OK
+    wk.state[c] = 1
+    for j in range(1, LET_GO_STEPS + 1):
+        wk.k_scale[c] = 1.0 - j / LET_GO_STEPS
+        status, _, _ = newton(lk, wk, psi, u, mode)
+        if status != OK:
+            break
+    wk.state[c] = 0
+    wk.k_scale[c] = 1.0
+    if status == OK:
+        status, _, _ = newton(lk, wk, psi, u, mode)
+    return status
+
+
+@njit(cache=True)
 def state_mask(wk):
     m = 0
     for c in range(wk.state.shape[0]):
@@ -264,14 +305,17 @@ def state_mask(wk):
 def locate_event(lk, wk, c, u_a, psi_a, u_b, psi_b, mode, tol, psi_out):
     """u in [u_a, u_b] where g_c crosses 0 on the current path (Illinois, bracket to ``tol``).
 
-    Returns (status, u*, iterations); on OK ``wk`` holds the polished equilibrium at u*.
+    ``wk`` holds the equilibrium at (psi_b, u_b) and ``wk.q_keep[2]`` the q of the one
+    at (psi_a, u_a). Returns (status, u*, iterations); on OK ``wk`` holds the
+    equilibrium at u*.
     """
     n = psi_a.shape[0]
     pa, pb, pc = psi_a.copy(), psi_b.copy(), np.empty(n)
+    qa, qb = wk.q_keep[2].copy(), wk.q.copy()
+    fb = event_value(lk, wk, c)
+    wk.q[:] = qa
     evaluate(lk, wk, pa, u_a, mode)
     fa = event_value(lk, wk, c)
-    evaluate(lk, wk, pb, u_b, mode)
-    fb = event_value(lk, wk, c)
     a, b = u_a, u_b
     iters = 0
     for _ in range(200):
@@ -280,10 +324,13 @@ def locate_event(lk, wk, c, u_a, psi_a, u_b, psi_b, mode, tol, psi_out):
         x = b - fb * (b - a) / (fb - fa)
         if not (min(a, b) < x < max(a, b)) or not math.isfinite(x):
             x = 0.5 * (a + b)
+        # Continue from the bracket end closest to x, its lambda restored first.
         if abs(x - b) < abs(x - a):
+            wk.q[:] = qb
             evaluate(lk, wk, pb, b, mode)
             status, it = solve_from(lk, wk, pb, b, x, mode, pc, True)
         else:
+            wk.q[:] = qa
             evaluate(lk, wk, pa, a, mode)
             status, it = solve_from(lk, wk, pa, a, x, mode, pc, True)
         iters += it
@@ -293,10 +340,13 @@ def locate_event(lk, wk, c, u_a, psi_a, u_b, psi_b, mode, tol, psi_out):
         if fx * fb < 0.0:
             a, fa = b, fb
             pa[:] = pb
+            qa[:] = qb
         else:
             fa *= 0.5
         b, fb = x, fx
         pb[:] = pc
+        qb[:] = wk.q
+    wk.q[:] = qb
     evaluate(lk, wk, pb, b, mode)
     psi_out[:] = pb
     return OK, b, iters
@@ -377,9 +427,12 @@ def sweep(lk, wk, us, psi_start, u_unloaded, mode, exact, out):
                 event_values_into(lk, wk, g_new)
                 first, first_u = -1, 0.0
                 located = False
+                _keep(wk, 3)  # q of the step's solution, restored before each location
                 for c in range(C):
                     if g_prev[c] < 0.0 and g_new[c] >= 0.0:
                         located = True
+                        _restore(wk, 3)
+                        evaluate(lk, wk, psi, target, mode)
                         status, u_c, _ = locate_event(lk, wk, c, u_prev, prev, target, psi, mode, tol, ev)
                         if status != OK:
                             return row, status, k, u_c
@@ -389,6 +442,7 @@ def sweep(lk, wk, us, psi_start, u_unloaded, mode, exact, out):
                             first, first_u = c, u_c
                 if first < 0:
                     if located:  # wk holds a located event's equilibrium: back to the step's
+                        _restore(wk, 3)
                         evaluate(lk, wk, psi, target, mode)
                     g_prev[:] = g_new
                     if target == u:
@@ -401,12 +455,27 @@ def sweep(lk, wk, us, psi_start, u_unloaded, mode, exact, out):
                 events += 1
                 if events > MAX_EVENTS_PER_POINT:
                     return row, NOT_CONVERGED, k, target
+                _restore(wk, 3)
+                evaluate(lk, wk, psi, target, mode)
                 status, u_e, it = locate_event(lk, wk, first, u_prev, prev, target, psi, mode, tol, ev)
+                # The event row is the equilibrium reached, in the state after the switch.
+                # A stick contact released with a tangential force left is no equilibrium
+                # of the new state: the path snaps from there, so |S| is the old state's.
+                res_e = _max_abs(wk.S)
+                released = wk.state[first] != 0
                 switch_contact(lk, wk, first)
                 evaluate(lk, wk, ev, u_e, mode)
-                _write_row(lk, wk, out, row, u_e, 1.0, it, _max_abs(wk.S))
+                _write_row(lk, wk, out, row, u_e, 1.0, it, res_e)
                 row += 1
+                if released and lk.ct_model[first] == STICK:
+                    status = let_go(lk, wk, first, ev, u_e, mode)
+                    if status != OK:
+                        return row, status, k, u_e
                 event_values_into(lk, wk, g_prev)
+                if released:
+                    # Reached again only once its line has first left the object point
+                    # (after a snap the phalanx may lie past it, without contact).
+                    g_prev[first] = max(g_prev[first], 0.0)
                 prev[:] = ev
                 _keep(wk, 2)
                 u_prev = u_e

@@ -160,7 +160,7 @@ def contact_force(lk, wk, c):
     if wk.state[c] == 0:
         return 0.0, 0.0
     tx, ty, nx, ny, ox, oy = contact_axes(lk, wk, c)
-    k = lk.ct_k[c]
+    k = lk.ct_k[c] * wk.k_scale[c]
     if lk.ct_model[c] == FRICTIONLESS:
         delta = line_depth(lk, wk, c)[0]
         return 0.0, -k * delta
@@ -172,14 +172,14 @@ def contact_force(lk, wk, c):
 @njit(cache=True)
 def release_value(lk, wk, c):
     """-f_n / k_c [m]: positive while established contact c pushes, 0 where it turns tensile."""
-    return -contact_force(lk, wk, c)[1] / lk.ct_k[c]
+    return -contact_force(lk, wk, c)[1] / (lk.ct_k[c] * wk.k_scale[c])
 
 
 @njit(cache=True)
 def _add_stick_term(lk, wk, c, want_K):
     """1/2 k_c |x - x_c|^2: S += k_c J^T (x - x_c) = -J^T f; K += k_c J^T J + k_c (x - x_c) . d2x."""
     n = lk.psi_idx.shape[0]
-    b, k = lk.ct_body[c], lk.ct_k[c]
+    b, k = lk.ct_body[c], lk.ct_k[c] * wk.k_scale[c]
     x, y = world_point(lk, wk, b, wk.contact_pt[c, 0], wk.contact_pt[c, 1])
     ex, ey = x - lk.ct_anchor[c, 0], y - lk.ct_anchor[c, 1]
     jx, jy = wk.vec[6], wk.vec[7]
@@ -200,7 +200,7 @@ def _add_stick_term(lk, wk, c, want_K):
 def _add_frictionless_term(lk, wk, c, want_K):
     """1/2 k_c delta^2 with delta = n . (X_o - x_c): S += k_c delta d delta; K += k_c (dd dd^T + delta d2 delta)."""
     n = lk.psi_idx.shape[0]
-    b, k = lk.ct_body[c], lk.ct_k[c]
+    b, k = lk.ct_body[c], lk.ct_k[c] * wk.k_scale[c]
     tx, ty, nx, ny, ox, oy = contact_axes(lk, wk, c)
     ex, ey = ox - lk.ct_anchor[c, 0], oy - lk.ct_anchor[c, 1]
     delta = nx * ex + ny * ey
@@ -265,7 +265,7 @@ def statics_into(lk, wk, command, want_K):
     for c in range(lk.ct_body.shape[0]):
         if wk.state[c] == 0:
             continue
-        k = lk.ct_k[c]
+        k = lk.ct_k[c] * wk.k_scale[c]
         if lk.ct_model[c] == FRICTIONLESS:
             delta = line_depth(lk, wk, c)[0]
             V += 0.5 * k * delta * delta
