@@ -374,7 +374,7 @@ def main(argv=None) -> int:
     fig.savefig(args.out, dpi=args.dpi)
     plt.close(fig)
     if args.closing:
-        fig = plot_closing_sequence(cl, rows)
+        fig = plot_closing_sequence(cl, rows, title=f"{args.config.name} ({name}): closing sequence")
         fig.savefig(args.closing, dpi=args.dpi)
         plt.close(fig)
     if args.gif:
