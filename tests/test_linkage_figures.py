@@ -165,3 +165,20 @@ def test_command_line_draws_rest_and_end_of_sweep(tmp_path):
     assert main([str(CONFIGS / "three-phalanx.yaml"), str(out), "--closing", str(closing)]) == 0
     _png_ok(out)
     _png_ok(closing)
+
+
+def test_docs_name_every_key_of_the_format_and_show_every_drawing():
+    """docs/linkage.md documents each key core/linkage_config.py accepts, and every
+    drawing it shows is in docs/."""
+    import re
+
+    from core import linkage_config as lc
+
+    docs = CONFIGS.parent / "docs"
+    text = (docs / "linkage.md").read_text(encoding="utf-8")
+    keys = {*lc._TOP_KEYS, *lc._LINKAGE_KEYS, *lc._JOINT_KEYS, *lc._SPRING_KEYS, *lc._CONTACT_KEYS,
+            *lc._ACTUATOR_KEYS, *itertools.chain(*lc._ACTUATOR_KEYS.values()), *lc.la.CONTACT_MODELS}
+    assert {k for k in keys if f"`{k}`" not in text} == set()
+    assert {c for c, _ in lc.COMMANDS.values() if f"`{c}`" not in text} == set()
+    images = re.findall(r"\]\(([^)]+\.png)\)", text)
+    assert len(images) == 4 and all((docs / i).stat().st_size > 0 for i in images)
