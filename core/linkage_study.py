@@ -29,7 +29,7 @@ import yaml
 
 from core.config import ConfigError
 from core.linkage_config import COMMANDS, CompiledLinkage, LinkageStudyConfig
-from core.model.errors import ModelError
+from core.model.errors import ModelError, WorkspaceExit
 from core.studies import StudyFailed, StudyInputError, machine_info, step_label, tool_version
 
 _UNIT = {"rho0": "m", "angle0": "rad", "torque": "N*m"}
@@ -133,7 +133,7 @@ def _model_call(cfg, mechanism, model, fn, *args, **kwargs):
         u = getattr(exc, "rho0", None)
         where = f" at {format_command(cfg, u)}" if u is not None and math.isfinite(u) else ""
         cause = "the linkage leaves its workspace (its loops cannot close)" \
-            if type(exc).__name__ == "WorkspaceExit" else "no static equilibrium found"
+            if isinstance(exc, WorkspaceExit) else "no static equilibrium found"
         raise StudyFailed(str(cfg.path), mechanism, model, _Described(f"{cause}{where}")) from exc
 
 

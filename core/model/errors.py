@@ -24,3 +24,22 @@ class WorkspaceExit(ModelError):
         super().__init__(
             f"th_1 leaves the four-bar workspace [{th_1_min:.4f}, {th_1_max:.4f}] rad "
             f"at rho0 = {rho0 * 1e3:.6g} mm")
+
+
+class LinkageWorkspaceExit(WorkspaceExit):
+    """A linkage's loops cannot close at the commanded value: it leaves its workspace."""
+
+    def __init__(self, command: float):
+        self.rho0 = self.command = command
+        ModelError.__init__(self, f"the linkage's loops cannot close (it leaves its workspace) "
+                                  f"at the command {command:.9g} (SI units)")
+
+
+class LinkageEquilibriumNotFound(EquilibriumNotFound):
+    """Newton on S(psi, u) = 0 of a linkage did not converge at the commanded value u."""
+
+    def __init__(self, command: float, detail: str = ""):
+        self.rho0 = self.command = command
+        self.iterations, self.residual = 0, float("nan")
+        ModelError.__init__(self, f"no static equilibrium found at the command {command:.9g} (SI units)"
+                                  + (f": {detail}" if detail else ""))

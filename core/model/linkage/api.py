@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import EquilibriumNotFound, WorkspaceExit
+from ..errors import LinkageEquilibriumNotFound, LinkageWorkspaceExit
 from . import ksm, qsm
 from .arrays import Linkage, new_work
 from .kinematics import configure
@@ -37,8 +37,8 @@ def unloaded_command(lk: Linkage, wk) -> float:
 
 def _raise_for(status: int, u: float, lk: Linkage):
     if status == ksm.OUT_OF_WORKSPACE:
-        raise WorkspaceExit(u, float("nan"), float("nan"))
-    raise EquilibriumNotFound(u, 0, float("nan"))
+        raise LinkageWorkspaceExit(u)
+    raise LinkageEquilibriumNotFound(u)
 
 
 def ksm_rows(lk: Linkage, q_closed, mode_sign: float, us, *, exact: bool = True) -> np.ndarray:
@@ -53,7 +53,7 @@ def ksm_rows(lk: Linkage, q_closed, mode_sign: float, us, *, exact: bool = True)
     if status != ksm.OK:
         _raise_for(status, u, lk)
     if n > out.shape[0]:
-        raise EquilibriumNotFound(float(us[-1]), 0, float("nan"), "more contact events than rows")
+        raise LinkageEquilibriumNotFound(float(us[-1]), "more contact events than rows")
     return out[:n].copy()
 
 
@@ -64,7 +64,7 @@ def statics_at(lk: Linkage, q, contact_state, contact_pt, u, mode_sign: float):
     wk.contact_pt[:] = contact_pt
     psi = np.ascontiguousarray(np.asarray(q, float)[lk.psi_idx])
     if not configure(lk, wk, psi, mode_sign):
-        raise WorkspaceExit(u, float("nan"), float("nan"))
+        raise LinkageWorkspaceExit(u)
     V = statics_into(lk, wk, u, True)
     T = np.empty(lk.psi_idx.shape[0])
     transmission_into(lk, wk, T)

@@ -98,7 +98,9 @@ class Linkage(NamedTuple):
 class Work(NamedTuple):
     """Per-configuration arrays the kernels fill (one allocation per solver run).
 
-    Pose: ``q`` [m], body angle ``theta`` [B] and frame origin ``origin`` [B, 2],
+    Pose: ``q`` [m], body angle ``theta`` [B], its cosine and sine ``cs`` [B, 2]
+    (every point of a body is rotated by them: computed once per pose) and frame
+    origin ``origin`` [B, 2],
     tree-joint positions ``jpos`` [m, 2]. Loop closure: ``phi`` [2L],
     ``phi_q`` [2L, m]. Derivatives w.r.t. psi: ``E`` = dq/dpsi [m, n], ``Q2`` =
     d2q/dpsi2 [m, n, n]; per body, ``om`` = d theta/d psi [B, n] and ``mom`` [B, n, 2]
@@ -115,6 +117,7 @@ class Work(NamedTuple):
 
     q: np.ndarray
     theta: np.ndarray
+    cs: np.ndarray
     origin: np.ndarray
     jpos: np.ndarray
     phi: np.ndarray
@@ -146,7 +149,7 @@ def new_work(lk: Linkage) -> Work:
     B, L2, C = lk.on_path.shape[0], lk.lam_idx.shape[0], lk.ct_body.shape[0]
     side = max(n, L2, 1)
     return Work(
-        q=np.zeros(m), theta=np.zeros(B), origin=np.zeros((B, 2)), jpos=np.zeros((m, 2)),
+        q=np.zeros(m), theta=np.zeros(B), cs=np.zeros((B, 2)), origin=np.zeros((B, 2)), jpos=np.zeros((m, 2)),
         phi=np.zeros(L2), phi_q=np.zeros((L2, m)), E=np.zeros((m, n)), Q2=np.zeros((m, n, n)),
         om=np.zeros((B, n)), mom=np.zeros((B, n, 2)), om2=np.zeros((B, n, n)),
         mom2=np.zeros((B, n, n, 2)), S=np.zeros(n), K=np.zeros((n, n)),

@@ -64,7 +64,7 @@ def solve_in_place(A, n, r):
 @njit(cache=True, inline='always')
 def world_point(lk, wk, b, px, py):
     """Base-frame position [m] of the point (px, py) of body b's frame."""
-    c, s = math.cos(wk.theta[b]), math.sin(wk.theta[b])
+    c, s = wk.cs[b, 0], wk.cs[b, 1]
     return wk.origin[b, 0] + c * px - s * py, wk.origin[b, 1] + s * px + c * py
 
 
@@ -72,6 +72,7 @@ def world_point(lk, wk, b, px, py):
 def pose(lk, wk):
     """Every body's angle and origin, and every tree joint's position, from ``wk.q``."""
     wk.theta[0] = 0.0
+    wk.cs[0, 0], wk.cs[0, 1] = 1.0, 0.0
     wk.origin[0, 0], wk.origin[0, 1] = 0.0, 0.0
     for j in range(lk.tj_parent.shape[0]):
         P, C = lk.tj_parent[j], lk.tj_child[j]
@@ -80,6 +81,7 @@ def pose(lk, wk):
         th = wk.theta[P] + lk.tj_sign[j] * (wk.q[j] - lk.tj_offset[j])
         wk.theta[C] = th
         c, s = math.cos(th), math.sin(th)
+        wk.cs[C, 0], wk.cs[C, 1] = c, s
         wk.origin[C, 0] = x - (c * lk.tj_cpt[j, 0] - s * lk.tj_cpt[j, 1])
         wk.origin[C, 1] = y - (s * lk.tj_cpt[j, 0] + c * lk.tj_cpt[j, 1])
 
@@ -151,6 +153,11 @@ def close_loops(lk, wk, mode_sign):
         if det == 0.0 or (mode_sign != 0.0 and det * mode_sign < 0.0):
             return False
         if worst <= tol:
+            # Converged: the step already solved takes lambda to round-off (~1e-16 rad
+            # instead of ~1e-12); Phi_q is kept from before it, a change below round-off.
+            for k in range(L2):
+                wk.q[lk.lam_idx[k]] += A[k, L2]
+            pose(lk, wk)
             return True
         big = 0.0
         for k in range(L2):

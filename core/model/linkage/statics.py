@@ -123,7 +123,7 @@ def _add_spring_term(lk, wk, s, k, free_length, want_K):
 def contact_axes(lk, wk, c):
     """Base-frame tangent t and closing normal n of contact c's phalanx, and its line origin X_o [m]."""
     b = lk.ct_body[c]
-    cth, sth = math.cos(wk.theta[b]), math.sin(wk.theta[b])
+    cth, sth = wk.cs[b, 0], wk.cs[b, 1]
     tx = cth * lk.ct_t[c, 0] - sth * lk.ct_t[c, 1]
     ty = sth * lk.ct_t[c, 0] + cth * lk.ct_t[c, 1]
     nx = cth * lk.ct_n[c, 0] - sth * lk.ct_n[c, 1]
