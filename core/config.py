@@ -17,6 +17,7 @@ import math
 import numbers
 import os
 import re
+import reprlib
 from dataclasses import dataclass, fields
 from functools import lru_cache
 from pathlib import Path
@@ -36,11 +37,17 @@ ureg = pint.UnitRegistry()
 @dataclass(frozen=True)
 class Dimension:
     """A physical dimension: its name, the SI unit values are converted to,
-    and an example shown in error messages."""
+    an example shown in error messages, and the physical bounds of a value:
+    ``|value| <= largest`` and, where it must be positive, ``value >= smallest``
+    [SI]. Values beyond them are invalid input (a 1e308 m link is a typo, not
+    a finger the solver should try)."""
 
     name: str
     si: str
     example: str
+    largest: float
+    smallest: float
+    shown: str  # the bounds as written in messages and docs/cli.md
 
     def describe(self) -> str:
         """'a length (e.g. '6 mm')', used in error messages."""
@@ -48,10 +55,15 @@ class Dimension:
         return f"{article} {self.name} (e.g. '{self.example}')"
 
 
-LENGTH = Dimension("length", "m", "6 mm")
-ANGLE = Dimension("angle", "rad", "134.5 deg")
-TORSIONAL_STIFFNESS = Dimension("torsional stiffness", "N*m/rad", "1 N*mm/rad")
-LINEAR_STIFFNESS = Dimension("linear stiffness", "N/m", "1e3 N/m")
+#: Sign conditions of a quantity (``parse_quantity``'s ``bound``).
+POSITIVE, NON_NEGATIVE = "positive", "non-negative"
+
+LENGTH = Dimension("length", "m", "6 mm", 10.0, 1e-9, "1 nm .. 10 m")
+ANGLE = Dimension("angle", "rad", "134.5 deg", 2 * math.pi, 0.0, "-360 deg .. 360 deg")
+TORSIONAL_STIFFNESS = Dimension("torsional stiffness", "N*m/rad", "1 N*mm/rad", 1e6, 0.0,
+                                "at most 1e6 N*m/rad")
+LINEAR_STIFFNESS = Dimension("linear stiffness", "N/m", "1e3 N/m", 1e15, 0.0,
+                             "at most 1e15 N/m")
 DIMENSIONS = {d.name: d for d in (LENGTH, ANGLE, TORSIONAL_STIFFNESS, LINEAR_STIFFNESS)}
 
 
@@ -69,7 +81,7 @@ class QuantityError(ValueError):
 
 
 def parse_quantity(text: Any, dimension: Dimension | str,
-                   default_unit: str | None = None) -> float:
+                   default_unit: str | None = None, bound: str | None = None) -> float:
     """Parse ``text`` as a quantity of ``dimension`` and return it in SI units.
 
     ``dimension`` is a ``Dimension`` or its name ("length", "angle",
@@ -77,6 +89,8 @@ def parse_quantity(text: Any, dimension: Dimension | str,
     [N*m/rad] or [N/m]. A bare number ("0.2" or 0.2) takes ``default_unit``
     (e.g. "mm"); without one, a bare number is an error. Angles must be
     angles ("1 N*m" is not a torsional stiffness, "0.5" not an angle).
+    The value must be finite and within the dimension's physical bounds;
+    ``bound`` (POSITIVE or NON_NEGATIVE) adds a sign condition.
     Conversions by a decimal factor are rounded to 15 significant digits so
     that "20 um" gives 2e-05, not 1.9999999999999998e-05. Raises QuantityError.
     """
@@ -88,12 +102,59 @@ def parse_quantity(text: Any, dimension: Dimension | str,
         quantity = ureg.Quantity(quantity.magnitude, default_unit)
     if quantity.to_root_units().units != _root_units(dim.si):
         raise QuantityError(f"expected {dim.describe()}", text, dim)
-    value = float(quantity.to(dim.si).magnitude)
-    if not math.isfinite(value):
-        raise QuantityError(f"is not finite: expected {dim.describe()}", text, dim)
+    value = _si_value(quantity, text, dim)
     if dim is not ANGLE and quantity.units != ureg.Unit(dim.si):
         value = float(f"{value:.15g}")
+    _check_bounds(value, text, dim, bound)
     return value
+
+
+def _si_value(quantity: pint.Quantity, text: Any, dim: Dimension) -> float:
+    """The magnitude of ``quantity`` in ``dim``'s SI unit, finite."""
+    try:
+        value = float(quantity.to(dim.si).magnitude)
+    except (OverflowError, ZeroDivisionError):  # an integer too large for a float
+        value = math.inf
+    if not math.isfinite(value):
+        raise QuantityError(f"is not finite: expected {dim.describe()}", text, dim)
+    return value
+
+
+def _check_bounds(value: float, text: Any, dim: Dimension, bound: str | None) -> None:
+    if bound == POSITIVE and not value > 0:
+        raise QuantityError("must be positive", text, dim)
+    if bound == NON_NEGATIVE and value < 0:
+        raise QuantityError("must be positive or zero", text, dim)
+    if abs(value) > dim.largest or (bound == POSITIVE and value < dim.smallest):
+        raise QuantityError(f"is outside the physical bounds of a {dim.name} "
+                            f"({dim.shown})", text, dim)
+
+
+#: Longest quantity text read; a unit expression is a few words.
+MAX_QUANTITY_TEXT = 100
+#: Exponents a unit expression may use ("m**2", "N*m^-1"): small literal numbers,
+#: at most this many of them; pint evaluates powers of integers exactly, so
+#: "10**10**10" would run for minutes.
+MAX_POWERS, MAX_EXPONENT = 3, 12
+_POWER = re.compile(r"\*\*|\^")
+_EXPONENT = re.compile(r"\s*\(?\s*[-+]?\d+(\.\d*)?\s*\)?")
+
+
+def _expression_problem(text: str) -> str | None:
+    """Why pint should not evaluate ``text`` (too long, a power chain), or None."""
+    if len(text) > MAX_QUANTITY_TEXT:
+        return f"is longer than {MAX_QUANTITY_TEXT} characters"
+    powers = list(_POWER.finditer(text))
+    if len(powers) > MAX_POWERS:
+        return f"has more than {MAX_POWERS} powers ('**' or '^')"
+    for power in powers:
+        exponent = _EXPONENT.match(text, power.end())
+        rest = text[exponent.end():].lstrip() if exponent else ""
+        if (exponent is None or abs(float(exponent.group().strip(" ()"))) > MAX_EXPONENT
+                or _POWER.match(rest)):
+            return (f"has an exponent that is not a number within +-{MAX_EXPONENT} "
+                    "(no chains such as 10**10**10)")
+    return None
 
 
 def _quantity(text: Any, dim: Dimension) -> pint.Quantity:
@@ -102,6 +163,9 @@ def _quantity(text: Any, dim: Dimension) -> pint.Quantity:
         raise QuantityError(f"expected {dim.describe()}", text, dim)
     if isinstance(text, str) and not text.strip():
         raise QuantityError(f"is empty: expected {dim.describe()}", text, dim)
+    problem = _expression_problem(text) if isinstance(text, str) else None
+    if problem:
+        raise QuantityError(f"{problem}: expected {dim.describe()}", text, dim)
     try:
         quantity = ureg.Quantity(text)
     except Exception as exc:  # pint's parser raises many types for bad input
@@ -144,7 +208,8 @@ class ConfigError(Exception):
         if self.key is None:
             return f"{self.file}: {self.message}"
         shown = f" = {_short_repr(self.value)}" if self._has_value else ""
-        return f"{self.file}: {self.key}{shown}: {self.message}"
+        key = self.key if len(self.key) <= 80 else self.key[:77] + "..."
+        return f"{self.file}: {key}{shown}: {self.message}"
 
     def __reduce__(self):
         value = self.value if self._has_value else _UNSET
@@ -152,11 +217,39 @@ class ConfigError(Exception):
 
 
 def _short_repr(value: Any, limit: int = 60) -> str:
-    text = " ".join(repr(value).split())
+    """``repr(value)`` cut to ``limit`` characters. The value is cut first
+    (a few items per level, a few levels deep), so that a huge or deeply nested
+    value (a YAML bomb, a 1 MB string) costs no more than a small one."""
+    try:
+        text = " ".join(_REPR.repr(value).split())
+    except ValueError:  # an integer past Python's digit limit for str()
+        text = f"<{type(value).__name__}>"
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
+def _bounded_repr() -> reprlib.Repr:
+    shown = reprlib.Repr()
+    shown.maxlevel, shown.maxstring, shown.maxother, shown.maxlong = 3, 80, 80, 40
+    shown.maxlist = shown.maxtuple = shown.maxdict = shown.maxset = 4
+    return shown
+
+
+_REPR = _bounded_repr()
+
+
 # --- results -----------------------------------------------------------------
+def step_problem(step: float, sweep: "Sweep") -> str | None:
+    """Why a QSM step [m] cannot run over ``sweep`` (fewer than 2 or more than
+    MAX_POINTS points), or None."""
+    n = round((sweep.rho0_stop - sweep.rho0_start) / step) + 1
+    span = f"{sweep.rho0_start * 1e3:g}..{sweep.rho0_stop * 1e3:g} mm"
+    if n < 2:
+        return f"is larger than the sweep {span}"
+    if n > MAX_POINTS:
+        return f"gives {n} points over the sweep {span}; at most {MAX_POINTS} are allowed"
+    return None
+
+
 @dataclass(frozen=True)
 class Sweep:
     """The commanded actuator lengths rho0 [m] of a study: ``points`` values
@@ -212,8 +305,6 @@ class StudyConfig:
 
 
 # --- schema ------------------------------------------------------------------
-POSITIVE, NON_NEGATIVE = "positive", "non-negative"
-
 
 @dataclass(frozen=True)
 class _Field:
@@ -245,6 +336,18 @@ _REPORT_KEYS = ("variants",)
 _SWEEP_KEYS = ("rho0_start", "rho0_stop", "points")
 _NAME = re.compile(r"[A-Za-z0-9_.-]+\Z")
 
+# Limits on what a config may ask for; beyond them a file is refused, not tried.
+#: Largest config file [bytes]: the paper's is 4 kB; a bigger one is not a config.
+MAX_CONFIG_BYTES = 1_000_000
+#: Deepest nesting of mappings and lists (a config needs 5: mechanisms.a.object.p_c[0]).
+MAX_NESTING = 20
+#: Most rho0 points of a run (sweep.points, a QSM step's grid): 2e6 rows of ~45
+#: columns are ~0.7 GB in memory.
+MAX_POINTS = 2_000_001
+#: Longest mechanism name: it becomes part of file names (qsm_<name>_<step>_<variant>.mcap
+#: behind a '.<name>.tmp-PID' prefix), which a file system limits to 255 bytes.
+MAX_NAME = 64
+
 _Values = dict[str, dict[str, Any]]  # section -> key -> SI float or (x, y)
 
 
@@ -260,7 +363,7 @@ def load_config(path: str | os.PathLike) -> StudyConfig:
     base = reader.finger(data["finger"], "finger", complete=True, extra=())
     mechanisms = reader.mechanisms(data["mechanisms"], base)
     sweep = reader.sweep(data["sweep"])
-    steps = reader.qsm_steps(data["qsm"])
+    steps = reader.qsm_steps(data["qsm"], sweep)
     variant = reader.qsm_variant(data["qsm"])
     report_variants = reader.report_variants(data.get("report", {}))
     return StudyConfig(
@@ -273,14 +376,20 @@ def load_config(path: str | os.PathLike) -> StudyConfig:
 
 
 def _read_bytes(file: str) -> bytes:
+    """The file's bytes, at most MAX_CONFIG_BYTES of them (``/dev/zero`` never ends)."""
     try:
-        return Path(file).read_bytes()
+        with open(file, "rb") as f:
+            data = f.read(MAX_CONFIG_BYTES + 1)
     except FileNotFoundError:
         raise ConfigError(file, None, "no such file") from None
     except IsADirectoryError:
         raise ConfigError(file, None, "is a directory, not a config file") from None
     except OSError as exc:
         raise ConfigError(file, None, f"cannot be read ({exc.strerror})") from None
+    if len(data) > MAX_CONFIG_BYTES:
+        raise ConfigError(file, None, f"is larger than {MAX_CONFIG_BYTES} bytes, the limit "
+                                      "of a config file")
+    return data
 
 
 def _decode(data: bytes, file: str) -> str:
@@ -290,8 +399,39 @@ def _decode(data: bytes, file: str) -> str:
         raise ConfigError(file, None, f"is not UTF-8 text (byte {exc.start})") from None
 
 
-class _UniqueKeyLoader(yaml.SafeLoader):
-    """A safe YAML loader that refuses a key repeated in one mapping."""
+class _YamlRefused(yaml.MarkedYAMLError):
+    """YAML the config loader refuses (an alias, too deep); ``key`` is where."""
+
+    def __init__(self, key: str, problem: str, mark):
+        super().__init__(problem=problem, problem_mark=mark)
+        self.key = key
+
+
+class _ConfigLoader(yaml.SafeLoader):
+    """A safe YAML loader that refuses a key repeated in one mapping, aliases
+    (``*name``: nine nested aliases of nine expand to 10^9 values) and nesting
+    deeper than MAX_NESTING (the composer recurses once per level)."""
+
+    def __init__(self, stream):
+        super().__init__(stream)
+        self._path: list[str] = []
+
+    def compose_node(self, parent, index):
+        self._path.append(_path_part(index))
+        try:
+            event = self.peek_event()
+            if isinstance(event, yaml.AliasEvent):
+                raise _YamlRefused(self._key(), "a YAML alias (*name) is not allowed in a "
+                                   "config; write the value out", event.start_mark)
+            if len(self._path) > MAX_NESTING:
+                raise _YamlRefused(self._key(), f"nested deeper than {MAX_NESTING} levels",
+                                   event.start_mark)
+            return super().compose_node(parent, index)
+        finally:
+            self._path.pop()
+
+    def _key(self) -> str:
+        return "".join(p for p in self._path if p).lstrip(".")
 
     def construct_mapping(self, node, deep=False):
         seen = set()
@@ -305,10 +445,24 @@ class _UniqueKeyLoader(yaml.SafeLoader):
         return super().construct_mapping(node, deep=deep)
 
 
+def _path_part(index: Any) -> str:
+    """One step of a dotted key, from the composer's index: a mapping key's
+    node ('.name'), a list position ('[2]'), or nothing (a key, the root)."""
+    if isinstance(index, int):
+        return f"[{index}]"
+    if isinstance(index, yaml.ScalarNode):
+        return "." + index.value[:40]
+    return ""
+
+
 def _parse_yaml(text: str, file: str) -> Any:
     """The YAML document in ``text``; syntax errors are reported with their line."""
     try:
-        return yaml.load(text, Loader=_UniqueKeyLoader)
+        return yaml.load(text, Loader=_ConfigLoader)
+    except _YamlRefused as exc:
+        mark = exc.problem_mark
+        raise ConfigError(file, exc.key or None, f"line {mark.line + 1}, column "
+                                                 f"{mark.column + 1}: {exc.problem}") from None
     except yaml.MarkedYAMLError as exc:
         mark = exc.problem_mark or exc.context_mark
         where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark else ""
@@ -316,6 +470,8 @@ def _parse_yaml(text: str, file: str) -> Any:
         raise ConfigError(file, None, f"{where}invalid YAML: {problem}") from None
     except yaml.YAMLError as exc:
         raise ConfigError(file, None, f"invalid YAML: {' '.join(str(exc).split())}") from None
+    except ValueError as exc:  # a scalar YAML resolves but Python cannot build (a 5000-digit int)
+        raise ConfigError(file, None, f"invalid YAML value: {_short_repr(str(exc), 80)}") from None
 
 
 def _join(prefix: str, key: Any) -> str:
@@ -352,17 +508,17 @@ class _Reader:
         if field.point:
             if not isinstance(raw, list) or len(raw) != 2:
                 self.fail(key, "expected a point [x, y] of two lengths (e.g. [15 mm, 20 mm])", raw)
-            return tuple(self.value(item, f"{key}[{i}]", _Field(field.dimension))
-                         for i, item in enumerate(raw))
+            point = tuple(self.value(item, f"{key}[{i}]", _Field(field.dimension))
+                          for i, item in enumerate(raw))
+            if math.hypot(*point) < field.dimension.smallest:
+                # the contact model measures the contact's distance to the first joint
+                # at the origin and divides by it
+                self.fail(key, "must not be the origin [0, 0], the first joint", raw)
+            return point
         try:
-            value = parse_quantity(raw, field.dimension)
+            return parse_quantity(raw, field.dimension, bound=field.bound)
         except QuantityError as exc:
             self.fail(key, str(exc), raw)
-        if field.bound == POSITIVE and not value > 0:
-            self.fail(key, "must be positive", raw)
-        if field.bound == NON_NEGATIVE and value < 0:
-            self.fail(key, "must be positive or zero", raw)
-        return value
 
     def section(self, data: Any, key: str, name: str, complete: bool) -> dict[str, Any]:
         """The SI values of one section of a finger (geometry, stiffness, ...)."""
@@ -407,6 +563,9 @@ class _Reader:
         if not isinstance(name, str) or not _NAME.match(name):
             self.fail(key, "a mechanism name must be a string of letters, digits, "
                            "'_', '-' or '.' (quote it if needed)", name)
+        if len(name) > MAX_NAME:
+            self.fail(key, f"a mechanism name is part of file names: at most {MAX_NAME} "
+                           f"characters, this one has {len(name)}", name)
         overrides = self.finger(data, key, complete=False, extra=("description",))
         description = data.get("description", "")
         if not isinstance(description, str):
@@ -429,19 +588,27 @@ class _Reader:
         points = data["points"]
         if isinstance(points, bool) or not isinstance(points, int):
             self.fail("sweep.points", "expected a whole number of points (e.g. 201)", points)
-        if points < 2:
-            self.fail("sweep.points", "must be at least 2", points)
+        if not 2 <= points <= MAX_POINTS:
+            self.fail("sweep.points", f"must be at least 2 and at most {MAX_POINTS}", points)
         return Sweep(start, stop, points)
 
-    def qsm_steps(self, data: Any) -> tuple[float, ...]:
-        """The QSM increments of rho0 [m], each positive."""
+    def qsm_steps(self, data: Any, sweep: Sweep) -> tuple[float, ...]:
+        """The QSM increments of rho0 [m], each positive and giving from 2 to
+        MAX_POINTS points over ``sweep``."""
         self.mapping(data, "qsm", _QSM_KEYS, required=("steps",))
         steps = data["steps"]
         if not isinstance(steps, list) or not steps:
             self.fail("qsm.steps", "expected a non-empty list of lengths (e.g. [0.2 mm, 20 um])",
                       steps)
-        step = _Field(LENGTH, POSITIVE)
-        return tuple(self.value(s, f"qsm.steps[{i}]", step) for i, s in enumerate(steps))
+        field = _Field(LENGTH, POSITIVE)
+        values = []
+        for i, raw in enumerate(steps):
+            step = self.value(raw, f"qsm.steps[{i}]", field)
+            problem = step_problem(step, sweep)
+            if problem:
+                self.fail(f"qsm.steps[{i}]", problem, raw)
+            values.append(step)
+        return tuple(values)
 
     def variant(self, raw: Any, key: str) -> str:
         """A QSM variant name, as its registry key (``core.model.api_variants.VARIANTS``):
