@@ -41,7 +41,7 @@ from typing import Callable
 import numpy as np
 import yaml
 
-from core.config import ConfigError, StudyConfig
+from core.config import MAX_POINTS, ConfigError, StudyConfig, step_problem
 from core.model.errors import ModelError, WorkspaceExit
 
 #: Models a sweep can run (the CLI's ``--model`` choices).
@@ -53,8 +53,6 @@ MODELS = {
 SWITCHING = {"exact": True, "paper": False}
 #: The paper's printed four-bar workspace [rad] (Sect. 3.2.1; notes reading 7).
 PAPER_WORKSPACE = (0.9818, 1.8177)
-#: Largest QSM run accepted [points]: 2e6 rows x ~45 columns is ~0.7 GB in memory.
-MAX_POINTS = 2_000_001
 #: Mechanism run by ``finger error-study`` when none is named (Fig. 6).
 DEFAULT_ERROR_MECHANISM = "a"
 #: The paper's QSM (Sect. 3.3.3): the default variant everywhere.
@@ -71,6 +69,9 @@ def variant_timing_repeats(steps: int) -> int:
     return max(VARIANT_TIMING_REPEATS, math.ceil(VARIANT_TIMED_STEPS / max(1, steps)))
 
 Progress = Callable[[str], None]  # called with a short label after each unit of work
+#: What a compiled kernel raises for a singular design (every joint stiffness zero):
+#: a numerical failure, reported as a StudyFailed naming the mechanism.
+KERNEL_ARITHMETIC = (ZeroDivisionError, FloatingPointError, OverflowError)
 
 
 class StudyInputError(ValueError):
@@ -397,7 +398,10 @@ def _second_contact_problem(p):
     lo, hi = four_bar_workspace(p)
     th_1 = np.linspace(lo, hi, 2001)[1:-1]
     th_q = np.array([four_bar(t, p)[0] for t in th_1]) + p[I_PHI] - math.pi
-    q_lo, q_hi = float(np.nanmin(th_q)), float(np.nanmax(th_q))
+    th_q = th_q[np.isfinite(th_q)]
+    if th_q.size == 0:
+        return None  # the four-bar closes nowhere: _rest_angle_problem reports it
+    q_lo, q_hi = float(th_q.min()), float(th_q.max())
     th_qc = wrap_angle(second_contact_angle(p[I_THPC], p))
     if not q_lo <= th_qc <= q_hi:
         return ("object", "q_c", f"the second phalanx cannot reach q_c: it needs th_q = "
@@ -415,20 +419,16 @@ def validate(config: StudyConfig, mechanisms) -> None:
 
 
 def qsm_points(config: StudyConfig, step: float) -> np.ndarray:
-    """The QSM grid [m] of a step over the config's sweep; StudyInputError if unusable."""
+    """The QSM grid [m] of a step over the config's sweep; StudyInputError if unusable
+    (from 2 to ``MAX_POINTS`` points)."""
     from core.model.api import qsm_grid
 
-    start, stop = config.sweep.rho0_start, config.sweep.rho0_stop
     if not (step > 0 and math.isfinite(step)):
         raise StudyInputError(f"QSM step {step!r} m: must be a positive length")
-    n = round((stop - start) / step) + 1
-    if n < 2:
-        raise StudyInputError(f"QSM step {step_label(step)} is larger than the sweep "
-                              f"{start * 1e3:g}..{stop * 1e3:g} mm of {config.path}")
-    if n > MAX_POINTS:
-        raise StudyInputError(f"QSM step {step_label(step)} gives {n} points over the sweep "
-                              f"of {config.path}; at most {MAX_POINTS} are allowed")
-    return qsm_grid(start, stop, step)
+    problem = step_problem(step, config.sweep)
+    if problem:
+        raise StudyInputError(f"QSM step {step_label(step)} {problem} of {config.path}")
+    return qsm_grid(config.sweep.rho0_start, config.sweep.rho0_stop, step)
 
 
 # --- running -----------------------------------------------------------------
@@ -448,6 +448,10 @@ def _model_call(config: StudyConfig, mechanism: str, model: str, fn, *args, **kw
                           value) from exc
     except ModelError as exc:  # EquilibriumNotFound and any other numerical failure
         raise StudyFailed(str(config.path), mechanism, model, exc) from exc
+    except KERNEL_ARITHMETIC as exc:
+        cause = ModelError(f"numerical failure in the model ({exc}); the design is singular "
+                           "or out of the model's range")
+        raise StudyFailed(str(config.path), mechanism, model, cause) from exc
 
 
 def warm_up(p: np.ndarray, variants=()) -> float:
@@ -467,7 +471,7 @@ def warm_up(p: np.ndarray, variants=()) -> float:
         for variant in variants:
             if variant != PAPER_VARIANT:
                 qsm_variant_sweep(p, grid, variant)
-    except ModelError:
+    except (ModelError, *KERNEL_ARITHMETIC):
         pass  # a design that fails here fails again, and is reported, in the timed run
     return time.perf_counter() - t0
 
@@ -718,6 +722,20 @@ def run_files(names) -> list[str]:
     return [f"{stem}.{ext}" for stem in names for ext in ("parquet", "mcap")]
 
 
+def _distinct_runs(runs: list[tuple[str, float | None]]) -> list[str]:
+    """The stems of runs given as (stem, step [m]); StudyInputError, before any work,
+    when two runs would write the same files (steps that differ by less than their
+    file names show: 0.2 mm and 0.20000001 mm are both qsm_a_0.2mm)."""
+    seen: dict[str, float | None] = {}
+    for stem, step in runs:
+        if stem in seen:
+            steps = f"steps {seen[stem]!r} m and {step!r} m" if step is not None else "two runs"
+            raise StudyInputError(f"{steps} would both be written as {stem}.parquet; "
+                                  "give steps whose names differ (or each step once)")
+        seen[stem] = step
+    return list(seen)
+
+
 def planned_sweep_files(config, mechanisms=None, model="ksm", steps=None, exact=True,
                         variant=None) -> list[str]:
     """The file names ``sweep_study`` will write (nothing is computed)."""
@@ -726,7 +744,7 @@ def planned_sweep_files(config, mechanisms=None, model="ksm", steps=None, exact=
     if model == "ksm":
         stems = [f"ksm_{n}" + ("" if exact else "_paper") for n in names]
     else:
-        stems = [qsm_run_name(n, s, variant) for n in names for s in steps]
+        stems = _distinct_runs([(qsm_run_name(n, s, variant), s) for n in names for s in steps])
     return run_files(stems)
 
 
@@ -742,8 +760,8 @@ def planned_error_files(config, mechanism=None, steps=None, variants=None,
     ``variants_<m>.parquet`` when ``variants`` are given."""
     name, steps = _plan_error_study(config, mechanism, steps, check_reach=False)
     names = canonical_variants(variants if variants is not None else [PAPER_VARIANT])
-    files = run_files(qsm_run_name(name, s, v) for s in steps
-                      for v in _run_variants(names, variant_runs))
+    files = run_files(_distinct_runs([(qsm_run_name(name, s, v), s) for s in steps
+                                      for v in _run_variants(names, variant_runs)]))
     if PAPER_VARIANT in names:
         files.append(f"error_{name}.parquet")
     if variants is not None:
