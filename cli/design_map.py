@@ -8,6 +8,7 @@ import logging
 from cli.options import (
     config_argument, output_options, progress_bar, resolve_output, say, settings,
 )
+from cli.signals import interrupt_exit_code, interruption
 
 VARY_HELP = (
     "Quantity to vary and its grid, e.g. 'k_p=0.1 N*mm/rad:10 N*mm/rad:100'. NAME is a design "
@@ -19,7 +20,9 @@ VARY_HELP = (
 
 
 class _Interrupted(click.ClickException):
-    exit_code = 130
+    def __init__(self, message: str, exit_code: int):
+        super().__init__(message)
+        self.exit_code = exit_code
 
 
 class _ChunksLost(click.ClickException):
@@ -62,7 +65,6 @@ def command(config, varies, base, scheduler, serial, workers, chunk_size, figure
       finger design-map configs/paper.yaml -m a --vary 'object.k_c=100:1e6 N/m:40:log' --serial
       finger design-map configs/paper.yaml --vary 'c=52:60 mm:9' --scheduler tcp://10.0.0.5:8786
     """
-    from pathlib import Path
 
     from core import __version__
     from core import design_map as dm
@@ -76,25 +78,27 @@ def command(config, varies, base, scheduler, serial, workers, chunk_size, figure
         spec = dm.grid_spec(cfg, base, varies, chunk_size or 0)
     except dm.GridSpecError as exc:
         raise click.UsageError(str(exc)) from None
-    todo = spec.n_chunks - len(dm.done_chunks(Path(folder) / dm.SUBDIR, spec))
+    todo = spec.n_chunks - len(dm.resumable_chunks(folder, spec))
     # Dask logs every cluster event at INFO; show them only with -v. Importing
     # distributed configures its loggers, so it must come first.
     if not serial:
         import distributed  # noqa: F401
     logging.getLogger("distributed").setLevel(
         logging.INFO if settings().verbosity >= 1 else logging.WARNING)
+    provenance = {"config": str(config), "config_sha256": cfg.sha256, "vary": list(varies),
+                  "version": __version__}
     try:
         with progress_bar(todo, "design map") as tick:
             run = dm.run_design_map(spec, folder, serial=serial, scheduler=scheduler,
                                     n_workers=workers, overwrite=overwrite,
-                                    progress=lambda done, total: tick(f"{done}/{total} chunks"))
-    except KeyboardInterrupt:
-        written = len(dm.done_chunks(Path(folder) / dm.SUBDIR, spec))
-        raise _Interrupted(f"interrupted: {written} of {spec.n_chunks} chunks are written in "
-                           f"{Path(folder) / dm.SUBDIR}; run the same command to resume") from None
-    study = dm.manifest_study(spec, run, config=str(config), config_sha256=cfg.sha256,
-                              vary=list(varies), version=__version__)
-    dm.write_manifest(folder, spec, study)
+                                    progress=lambda done, total: tick(f"{done}/{total} chunks"),
+                                    provenance=provenance)
+    except KeyboardInterrupt as exc:
+        computed = len(dm.resumable_chunks(folder, spec))
+        raise _Interrupted(f"{interruption(exc)}: {computed} of {spec.n_chunks} chunks are "
+                           f"computed, the folder's map and manifest are unchanged; run the same "
+                           f"command to resume", interrupt_exit_code(exc)) from None
+    study = run.study
     if figure and run.complete:
         _write_figure(folder, study)
     say(_summary(run, study))

@@ -11,10 +11,14 @@ A failed design is a row, never a crashed study.
 
 Work is cut into chunks of consecutive designs. Each chunk is one task (on a
 ``distributed.LocalCluster``, an existing cluster, or in this process) and one
-Parquet file ``DIR/design_map/part-XXXXX.parquet``, written atomically by the
-process that drives the map, so workers need no shared file system. Every part
-carries the hash of the grid spec: a map that is run again resumes, computing
-only the chunks that are missing; parts of another spec are replaced only on
+Parquet file ``DIR/design_map/part-XXXXX.parquet``, written by the process that
+drives the map, so workers need no shared file system. A run writes each part
+into ``DIR/.design_map.pending/`` as it is computed and, when every chunk has
+run, moves them into ``design_map/`` with the manifest in one transaction
+(``core.output``), removing the parts of another map only then: an interrupted
+run leaves the folder's map and manifest as they were. Every part carries the
+hash of the grid spec: a map that is run again resumes, computing only the
+chunks that are in neither folder; parts of another spec are replaced only on
 request. The rows do not depend on where a chunk ran: a serial run writes the
 same rows, and the same bytes.
 
@@ -45,10 +49,17 @@ from core.config import (
     parse_quantity, ureg,
 )
 from core.model.design import FingerDesign
-from core.output import OutputError
+from core.output import OutputError, remove_leftovers
 
 FORMAT = 1  # bump when the layout of a part file changes
 SUBDIR = "design_map"
+#: Where the parts a run computes wait until the run commits them into SUBDIR
+#: (an interrupted run leaves them there; the next run of the same grid resumes).
+PENDING = ".design_map.pending"
+#: Most designs in a map: 10^6 designs x 201 rho0 take about half an hour on 2 cores.
+MAX_DESIGNS = 1_000_000
+#: Most chunks (parts) in a map: part file names have five digits.
+MAX_CHUNKS = 100_000
 PART_GLOB = "part-*.parquet"
 META_KEY = b"finger.design_map"
 
@@ -227,11 +238,14 @@ def _unit_of(text: str) -> str | None:
 
 def _count(spec: str, text: str) -> int:
     try:
-        n = int(text)
+        n = int(text) if len(text) <= 20 else None
     except ValueError:
-        raise GridSpecError(f"--vary {spec!r}: N {text!r} is not a whole number") from None
-    if n < 1:
-        raise GridSpecError(f"--vary {spec!r}: N must be at least 1, got {n}")
+        n = None
+    if n is None:
+        raise GridSpecError(f"--vary {spec!r}: N {text[:20]!r} is not a whole number") from None
+    if not 1 <= n <= MAX_DESIGNS:
+        raise GridSpecError(f"--vary {spec!r}: N must be at least 1 and at most "
+                            f"{MAX_DESIGNS}, got {n}")
     return n
 
 
@@ -266,10 +280,17 @@ class GridSpec:
                 if f in seen:
                     raise GridSpecError(f"--vary {axis.name} and --vary {seen[f]} both set {f}")
                 seen[f] = axis.name
+        if self.n_designs > MAX_DESIGNS:
+            raise GridSpecError(f"the grid has {self.n_designs} designs; a map has at most "
+                                f"{MAX_DESIGNS}")
         if self.chunk_size == 0:
             object.__setattr__(self, "chunk_size", default_chunk_size(self.n_designs))
         if self.chunk_size < 1:
             raise GridSpecError(f"chunk size must be at least 1, got {self.chunk_size}")
+        if self.n_chunks > MAX_CHUNKS:
+            raise GridSpecError(f"{self.n_designs} designs in chunks of {self.chunk_size} make "
+                                f"{self.n_chunks} chunks; a map has at most {MAX_CHUNKS} "
+                                "(use a larger --chunk-size)")
 
     @property
     def shape(self) -> tuple[int, ...]:
@@ -277,7 +298,7 @@ class GridSpec:
 
     @property
     def n_designs(self) -> int:
-        return int(np.prod(self.shape))
+        return math.prod(self.shape)  # Python ints: no overflow before the limit is checked
 
     @property
     def n_chunks(self) -> int:
@@ -523,7 +544,8 @@ def _part_table(spec: GridSpec, index: int, columns: dict) -> pa.Table:
 
 
 def write_part(directory: Path, spec: GridSpec, index: int, columns: dict) -> Path:
-    """Write chunk ``index`` atomically (temporary name in the same folder, then rename)."""
+    """Write chunk ``index`` into ``directory`` (the pending folder) atomically
+    (temporary name in the same folder, then rename)."""
     path = part_path(directory, index)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     try:
@@ -542,8 +564,14 @@ def _part_meta(path: Path) -> dict | None:
         return None
 
 
+def resumable_chunks(out_dir: str | os.PathLike, spec: GridSpec) -> set[int]:
+    """Chunks of this spec already computed under ``out_dir``: committed or pending."""
+    out = Path(out_dir)
+    return done_chunks(out / SUBDIR, spec) | done_chunks(out / PENDING, spec)
+
+
 def done_chunks(directory: Path, spec: GridSpec) -> set[int]:
-    """Chunks already written for this spec (same hash, same design range)."""
+    """Chunks of this spec (same hash, same design range) written in ``directory``."""
     digest, done = spec.spec_hash(), set()
     for index in range(spec.n_chunks):
         path = part_path(directory, index)
@@ -588,20 +616,23 @@ def _why_foreign(path: Path, spec: GridSpec) -> str:
     return f"another grid or config (differs in: {', '.join(differ) or 'format'})"
 
 
-def _prepare(directory: Path, spec: GridSpec, overwrite: bool) -> None:
-    """Create ``directory``, drop temporary files of an interrupted write and,
-    with ``overwrite``, parts of another map (else refuse to mix them)."""
+def _prepare(out_dir: Path, spec: GridSpec, overwrite: bool) -> list[Path]:
+    """Create the pending folder, drop what killed runs left and pending parts of
+    another grid (an abandoned run's), and return the committed parts of another
+    map, which the commit removes; without ``overwrite`` they are refused instead."""
+    pending = out_dir / PENDING
     try:
-        directory.mkdir(parents=True, exist_ok=True)
+        pending.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise OutputError(f"{directory}: cannot create the output folder ({exc.strerror})") from None
-    for tmp in directory.glob(".part-*.tmp-*"):
-        tmp.unlink(missing_ok=True)
-    foreign = foreign_parts(directory, spec)
+        raise OutputError(f"{out_dir}: cannot create the output folder ({exc.strerror})") from None
+    for folder in (out_dir, out_dir / SUBDIR, pending):
+        remove_leftovers(folder)
+    for path in foreign_parts(pending, spec):
+        path.unlink()
+    foreign = foreign_parts(out_dir / SUBDIR, spec)
     if foreign and not overwrite:
         raise MapExistsError(foreign[0], len(foreign) - 1, _why_foreign(foreign[0], spec))
-    for path in foreign:
-        path.unlink()
+    return foreign
 
 
 # --- running a map ---------------------------------------------------------------
@@ -622,6 +653,7 @@ class MapRun:
     warmup_seconds: dict[str, float] = field(default_factory=dict)
     compute_seconds: float = 0.0  # wall time from the first submission to the last part
     chunk_seconds: float = 0.0  # sum of the chunks' own compute times
+    study: dict = field(default_factory=dict)  # the manifest's record (manifest_study)
 
     @property
     def complete(self) -> bool:
@@ -633,28 +665,32 @@ Progress = Callable[[int, int], None]  # (chunks finished, chunks to compute)
 
 def run_design_map(spec: GridSpec, out_dir: str | os.PathLike, *, serial: bool = False,
                    scheduler: str | None = None, n_workers: int | None = None,
-                   overwrite: bool = False, progress: Progress | None = None) -> MapRun:
-    """Compute every chunk of ``spec`` not yet in ``out_dir/design_map`` and write it.
+                   overwrite: bool = False, progress: Progress | None = None,
+                   provenance: dict | None = None) -> MapRun:
+    """Compute every chunk of ``spec`` not yet under ``out_dir`` and commit the map.
 
     ``serial`` runs in this process; otherwise on Dask: an existing cluster at
     ``scheduler`` (``tcp://HOST:PORT``) or a LocalCluster of ``n_workers``
     (default: one per core) single-threaded worker processes. ``progress`` is
     called after each chunk. A chunk whose task itself fails (a lost worker) is
     reported in ``MapRun.failed_chunks`` and left for a resumed run. Parts of
-    another map in the folder raise MapExistsError unless ``overwrite``.
+    another map in the folder raise MapExistsError unless ``overwrite``. When
+    the chunks have run, ``write_manifest`` commits the parts and the manifest
+    (its record ``MapRun.study``, with ``provenance``); an interruption before
+    leaves the computed parts pending for the next run.
     """
-    directory = Path(out_dir) / SUBDIR
-    _prepare(directory, spec, overwrite)
-    done = done_chunks(directory, spec)
+    out = Path(out_dir)
+    foreign = _prepare(out, spec, overwrite)
+    done = resumable_chunks(out, spec)
     pending = [i for i in range(spec.n_chunks) if i not in done]
-    run = MapRun(directory, spec.spec_hash(), spec.n_designs, spec.n_chunks, reused=sorted(done))
-    if not pending:
-        return run
-    if serial:
-        _run_serial(spec, directory, pending, run, progress)
-    else:
-        _run_dask(spec, directory, pending, run, progress, scheduler, n_workers)
+    run = MapRun(out / SUBDIR, spec.spec_hash(), spec.n_designs, spec.n_chunks, reused=sorted(done))
+    if serial and pending:
+        _run_serial(spec, out / PENDING, pending, run, progress)
+    elif pending:
+        _run_dask(spec, out / PENDING, pending, run, progress, scheduler, n_workers)
     run.computed.sort()
+    run.study = manifest_study(spec, run, **(provenance or {}))
+    write_manifest(out, spec, run.study, foreign)
     return run
 
 
@@ -805,26 +841,55 @@ def manifest_study(spec: GridSpec, run: MapRun, **provenance) -> dict:
     }
 
 
-def write_manifest(out_dir: str | os.PathLike, spec: GridSpec, study: dict) -> Path:
-    """List every part of the map in ``out_dir/manifest.json`` (core.output),
-    keeping the entries of the folder's other studies. Returns its path."""
+def write_manifest(out_dir: str | os.PathLike, spec: GridSpec, study: dict,
+                   foreign: Sequence[Path] = ()) -> Path:
+    """Commit the map (``core.output``): move its pending parts into
+    ``out_dir/design_map``, remove the ``foreign`` parts (of another map) and
+    list every part in ``out_dir/manifest.json``, keeping the entries of the
+    folder's other studies; all of it or nothing. Returns the manifest's path."""
     from core.output import OutputSession, file_sha256
 
-    directory = Path(out_dir) / SUBDIR
-    session = OutputSession(Path(out_dir), overwrite=True, study=study)
+    out = Path(out_dir)
     failed = 0
-    for index in range(spec.n_chunks):
-        path = part_path(directory, index)
-        if not path.exists():
-            continue
-        table = pq.read_table(path, columns=["failure"])
-        n_failed = table.num_rows - table.column("failure").null_count
-        failed += n_failed
-        r = spec.chunk_range(index)
-        session.add(f"{SUBDIR}/{path.name}", {
-            "kind": "design_map", "mechanism": spec.mechanism, "chunk": index,
-            "designs": [r.start, r.stop], "rows": table.num_rows, "failed_designs": n_failed,
-            "spec_hash": spec.spec_hash(), "bytes": path.stat().st_size,
-            "sha256": file_sha256(path)})
-    study["failed_designs"] = failed
-    return session.commit()
+    with OutputSession(out, overwrite=True, study=study) as session:
+        adopted = set()
+        for index in range(spec.n_chunks):
+            path = _part_of_map(out, index)
+            if path is None:
+                continue
+            name = f"{SUBDIR}/{path.name}"
+            if path.parent.name == PENDING:
+                session.adopt(name, path)  # replaces a foreign part of that name, if any
+                adopted.add(name)
+            table = pq.read_table(path, columns=["failure"])
+            n_failed = table.num_rows - table.column("failure").null_count
+            failed += n_failed
+            r = spec.chunk_range(index)
+            session.add(name, {
+                "kind": "design_map", "mechanism": spec.mechanism, "chunk": index,
+                "designs": [r.start, r.stop], "rows": table.num_rows, "failed_designs": n_failed,
+                "spec_hash": spec.spec_hash(), "bytes": path.stat().st_size,
+                "sha256": file_sha256(path)})
+        for path in foreign:
+            if f"{SUBDIR}/{path.name}" not in adopted:
+                session.remove(f"{SUBDIR}/{path.name}")
+        study["failed_designs"] = failed
+        manifest = session.commit()
+    _remove_if_empty(out / PENDING)
+    return manifest
+
+
+def _part_of_map(out: Path, index: int) -> Path | None:
+    """Chunk ``index``'s part: pending (just computed) or committed, or None."""
+    for folder in (out / PENDING, out / SUBDIR):
+        path = part_path(folder, index)
+        if path.exists():
+            return path
+    return None
+
+
+def _remove_if_empty(folder: Path) -> None:
+    try:
+        folder.rmdir()
+    except OSError:  # not empty (a concurrent run's parts) or gone
+        pass

@@ -185,9 +185,11 @@ def test_interrupted_map_keeps_its_chunks_and_resumes(spec, serial_map, tmp_path
 
     with pytest.raises(KeyboardInterrupt):
         dm.run_design_map(spec, tmp_path, serial=True, progress=interrupt_after_3)
-    kept = parts(tmp_path)
-    assert len(kept) == 3 and not list((tmp_path / dm.SUBDIR).glob(".part-*"))
-    stamps = {p.name: p.stat().st_mtime_ns for p in (tmp_path / dm.SUBDIR).glob("part-*")}
+    # nothing is committed: the three parts wait in the pending folder
+    assert not (tmp_path / dm.SUBDIR).exists() and not (tmp_path / "manifest.json").exists()
+    pending = tmp_path / dm.PENDING
+    assert len(list(pending.glob("part-*"))) == 3 and not list(pending.glob(".part-*"))
+    stamps = {p.name: p.stat().st_mtime_ns for p in pending.glob("part-*")}
     run = dm.run_design_map(spec, tmp_path, serial=True)
     assert run.reused == [0, 1, 2] and run.computed == list(range(3, spec.n_chunks))
     for name, stamp in stamps.items():

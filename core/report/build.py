@@ -22,8 +22,6 @@ from __future__ import annotations
 import html
 import json
 import math
-import os
-import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,6 +30,7 @@ from typing import Callable
 import numpy as np
 
 from core.config import StudyConfig, load_config
+from core.output import OutputSession
 from core.model.design import I_THPC
 
 Progress = Callable[[str], None]
@@ -707,19 +706,18 @@ def build_report(config_path, out_dir, progress: Progress | None = None, *,
     ``out_dir/report/index.html`` with its figures. Returns the page's path.
 
     ``overwrite`` lets the studies replace files of an earlier run made from
-    another config (refused otherwise, before any work). The previous report
-    folder is replaced only once the new one is complete.
+    another config (refused otherwise, before any work); each study is committed
+    as it completes (``core.output``), so a later failure keeps them for the next
+    report. The report folder is built in the run's staging folder and replaces the
+    previous one in one commit, only once it is complete.
     """
     config = load_config(config_path)
     out_dir = Path(out_dir)
     data = gather(config, out_dir, overwrite=overwrite, progress=progress)
     run_checks(data)
     _tick(progress, "checks")
-    final = out_dir / REPORT_DIR
-    tmp = out_dir / f".{REPORT_DIR}.tmp-{os.getpid()}"
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    try:
+    with OutputSession(out_dir, overwrite=True, study=None) as session:
+        tmp = session.stage_folder(REPORT_DIR)
         files = make_figures(data, tmp, progress)
         facts = collect_facts(data)
         tables = make_tables(data, facts)
@@ -727,20 +725,8 @@ def build_report(config_path, out_dir, progress: Progress | None = None, *,
                                         encoding="utf-8")
         (tmp / "index.html").write_text(render_html(data, facts, tables, files), encoding="utf-8")
         _tick(progress, "index.html")
-        _swap(tmp, final)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return final / "index.html"
-
-
-def _swap(new: Path, final: Path) -> None:
-    """Put folder ``new`` in place of ``final`` (the old one removed after the rename)."""
-    old = final.with_name(f".{final.name}.old-{os.getpid()}")
-    if final.exists():
-        os.replace(final, old)
-    os.replace(new, final)
-    shutil.rmtree(old, ignore_errors=True)
+        session.commit()
+    return out_dir / REPORT_DIR / "index.html"
 
 
 def _tick(progress: Progress | None, label: str) -> None:
