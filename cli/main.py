@@ -14,7 +14,9 @@ code   meaning
 1      an I/O error (disk full, permission), or a bug: rerun with --debug
 2      invalid input: config file, command-line value, output folder
 3      numerical failure of the model (Newton did not converge)
-130    interrupted (Ctrl-C); no partial file is left behind
+130    interrupted (Ctrl-C, SIGINT); no partial file is left behind
+143    terminated (SIGTERM); likewise
+129    hung up (SIGHUP); likewise
 =====  ==========================================================
 """
 from __future__ import annotations
@@ -28,7 +30,8 @@ import traceback
 
 import click
 
-from cli.options import DEFAULT_OUT, Settings
+from cli.options import DEFAULT_OUT, OutFolder, Settings
+from cli.signals import ending_signals, interrupt_exit_code, interruption
 
 # In finger's own process only: Arrow's buffers come from the system allocator, whose
 # freed memory ``core.report.build.release_free_memory`` hands back (mimalloc, Arrow's
@@ -97,14 +100,24 @@ class FingerGroup(LazyGroup):
             return super().invoke(ctx)
         except (click.exceptions.Exit, click.ClickException, click.Abort):
             raise
-        except KeyboardInterrupt:
-            _fail(ctx, "interrupted; files of this run were not written", EXIT_INTERRUPTED)
+        except KeyboardInterrupt as exc:  # SIGINT, and SIGTERM / SIGHUP (cli.signals)
+            _fail(ctx, f"{interruption(exc)}; files of this run were not written",
+                  interrupt_exit_code(exc))
+        except MemoryError:
+            _fail(ctx, "not enough memory for this input; nothing was written", EXIT_INPUT)
+        except RecursionError:
+            _fail(ctx, "the input is nested too deeply to process; nothing was written",
+                  EXIT_INPUT)
         except Exception as exc:  # noqa: BLE001: every error ends as one line
             _fail(ctx, str(exc) or type(exc).__name__, exit_code(exc))
 
     def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True,
              **extra):
         """As click's, but usage errors are one line too (``error: ... (see --help)``)."""
+        with ending_signals():
+            return self._main(args, prog_name, complete_var, standalone_mode, **extra)
+
+    def _main(self, args, prog_name, complete_var, standalone_mode, **extra):
         if not standalone_mode:
             return super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
         try:
@@ -161,7 +174,7 @@ def _fail(ctx: click.Context, message: str, code: int) -> None:
 @click.option("-v", "--verbose", count=True, help="More messages (repeat for debug logging).")
 @click.option("-q", "--quiet", is_flag=True, help="No messages and no progress bar; errors only.")
 @click.option("--debug", is_flag=True, help="Show the traceback of an error.")
-@click.option("-o", "--out", type=click.Path(file_okay=False), default=None, metavar="DIR",
+@click.option("-o", "--out", type=OutFolder(), default=None, metavar="DIR",
               help=f"Output folder of every command (default: {DEFAULT_OUT}/; "
                    "a command's own -o wins).")
 @click.option("--overwrite", is_flag=True, help="Let commands replace files of an earlier run.")
@@ -176,11 +189,12 @@ def main(ctx, verbose, quiet, debug, out, overwrite):
     option states. Exit codes: 0 ok, 2 invalid input, 3 numerical failure,
     130 interrupted.
     """
-    from pathlib import Path
+    from core import numba_cache
 
     verbosity = -1 if quiet else verbose
-    ctx.obj = Settings(verbosity=verbosity, debug=debug,
-                       out=Path(out) if out is not None else None, overwrite=overwrite)
+    if numba_cache.NOTE and verbosity >= 1:
+        click.echo(numba_cache.NOTE, err=True)
+    ctx.obj = Settings(verbosity=verbosity, debug=debug, out=out, overwrite=overwrite)
     level = logging.WARNING if verbosity <= 0 else (logging.INFO if verbosity == 1 else logging.DEBUG)
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
 

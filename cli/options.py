@@ -105,10 +105,22 @@ def output_options(f):
     """``-o/--out DIR`` and ``--overwrite`` on a command (they also exist on ``finger`` itself)."""
     f = click.option("--overwrite", is_flag=True, default=None,
                      help="Replace files of an earlier run (refused by default).")(f)
-    f = click.option("-o", "--out", type=click.Path(file_okay=False, path_type=Path),
-                     default=None, metavar="DIR",
+    f = click.option("-o", "--out", type=OutFolder(), default=None, metavar="DIR",
                      help=f"Output folder (default: {DEFAULT_OUT}/).")(f)
     return f
+
+
+class OutFolder(click.Path):
+    """An output folder. An empty one (``-o ''``, an unset shell variable) is
+    refused: click would read it as the current folder, silently."""
+
+    def __init__(self):
+        super().__init__(file_okay=False, path_type=Path)
+
+    def convert(self, value, param, ctx):
+        if isinstance(value, str) and not value.strip():
+            self.fail("the output folder is empty ('')", param, ctx)
+        return super().convert(value, param, ctx)
 
 
 def resolve_output(out: Path | None, overwrite: bool | None) -> tuple[Path, bool]:
