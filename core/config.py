@@ -95,6 +95,18 @@ def parse_quantity(text: Any, dimension: Dimension | str,
     that "20 um" gives 2e-05, not 1.9999999999999998e-05. Raises QuantityError.
     """
     dim = DIMENSIONS[dimension] if isinstance(dimension, str) else dimension
+    if isinstance(text, (str, numbers.Real)) and not isinstance(text, bool):
+        return _parse_hashable(text, dim, default_unit, bound)
+    return _parse(text, dim, default_unit, bound)  # raises: not a string or number
+
+
+@lru_cache(maxsize=4096)
+def _parse_hashable(text, dim: Dimension, default_unit: str | None, bound: str | None) -> float:
+    """``_parse`` remembered: pint takes ~0.3 ms a quantity, and configs repeat theirs."""
+    return _parse(text, dim, default_unit, bound)
+
+
+def _parse(text: Any, dim: Dimension, default_unit: str | None, bound: str | None) -> float:
     quantity = _quantity(text, dim)
     if quantity.unitless:
         if default_unit is None:

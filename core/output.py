@@ -207,8 +207,6 @@ class OutputSession:
 
     def __post_init__(self):
         self.folder = Path(self.folder)
-        if str(self.folder) == "":
-            raise OutputError("the output folder is empty (''); give a folder with -o")
         if self.folder.exists() and not self.folder.is_dir():
             raise OutputError(f"{self.folder}: exists and is not a folder; choose another -o")
 
@@ -307,6 +305,7 @@ class OutputSession:
                 _undo(moves)
                 raise
         self._staged.clear()
+        self._created = []  # the folders made hold the run now
         self.discard()
         return self.folder / MANIFEST
 
