@@ -8,6 +8,7 @@ import copy
 import hashlib
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -83,6 +84,9 @@ CONFIG_CASES = [
      ["sweep.rho0_start = '5 mm'", "mechanism a", "four-bar workspace", "rho0 = 5 mm"]),
     ("Newton fails", setting("mechanisms.a.object.k_c", "1e13 N/m"), 3,
      ["mechanism a", "no static equilibrium", "rho0 = 21.637"]),
+    # case 4 of the fault table: a kernel dividing by zero is a numerical failure
+    ("a singular design", setting("mechanisms.a.stiffness.k_1", "0 N*mm/rad"), 3,
+     ["mechanism a (ksm-exact)", "numerical failure in the model (division by zero)"]),
 ]
 
 
@@ -211,3 +215,119 @@ def test_failed_run_does_not_leave_a_new_folder(tmp_path, monkeypatch):
     result = finger("sweep", PAPER, "-m", "a", "-o", tmp_path / "new" / "deeper")
     assert result.exit_code == 130
     assert not (tmp_path / "new").exists()
+
+
+# --- hostile input: bounded in time and memory, exit 2 naming the key ----------
+# (the cases of the project's fault table, issue 12; each id starts with its number)
+def _long_name(data):
+    data["mechanisms"]["m" * 300] = data["mechanisms"].pop("a")
+
+
+HOSTILE_CASES = [
+    ("2 c of 1e308 mm", setting("finger.geometry.c", "1e308 mm"),
+     ["finger.geometry.c = '1e308 mm'", "outside the physical bounds of a length (1 nm .. 10 m)"]),
+    ("3 l_x of 1e308 m", setting("finger.geometry.l_x", "1e308 m"),
+     ["finger.geometry.l_x = '1e308 m'", "physical bounds"]),
+    ("4 p_c at the origin", setting("finger.object.p_c", ["0 mm", "0 mm"]),
+     ["finger.object.p_c = ['0 mm', '0 mm']", "must not be the origin"]),
+    ("4 l_x of 1e10 m", setting("finger.geometry.l_x", "1e10 m"),
+     ["finger.geometry.l_x = '1e10 m'", "physical bounds"]),
+    ("5 a billion points", setting("sweep.points", 1_000_000_000),
+     ["sweep.points = 1000000000", "at most 2000001"]),
+    ("5 10**30 points", setting("sweep.points", 10**30), ["sweep.points = 10000000000", "at most"]),
+    ("6 a power chain", setting("finger.geometry.e", "10**10**10 mm"),
+     ["finger.geometry.e = '10**10**10 mm'", "no chains"]),
+    ("6 a huge exponent", setting("finger.geometry.e", "10**100000 mm"),
+     ["finger.geometry.e", "not a number within +-12"]),
+    ("9 a 300-character name", _long_name, ["mechanisms.mmmm", "at most 64 characters"]),
+    ("11 a QSM step of 1e308 m", setting("qsm.steps", ["1e308 m"]),
+     ["qsm.steps[0] = '1e308 m'", "physical bounds"]),
+    ("11 a QSM step larger than the sweep", setting("qsm.steps", ["50 mm"]),
+     ["qsm.steps[0] = '50 mm'", "larger than the sweep 15..35 mm"]),
+    ("a stiffness of 1e300", setting("finger.stiffness.k_1", "1e300 N*mm/rad"),
+     ["finger.stiffness.k_1", "at most 1e6 N*m/rad"]),
+    ("a NaN length", setting("finger.geometry.e", "nan mm"), ["finger.geometry.e", "not finite"]),
+]
+
+
+@pytest.mark.parametrize("command", ["check", "sweep"])
+@pytest.mark.parametrize("case, change, needles", HOSTILE_CASES, ids=[c[0] for c in HOSTILE_CASES])
+def test_hostile_config_is_refused_at_once(earlier, tmp_path, command, case, change, needles):
+    config = write_config(tmp_path, change)
+    args = ["check", config] if command == "check" else \
+        ["--overwrite", "sweep", config, "-o", earlier[0]]
+    t0 = time.perf_counter()
+    result = finger(*args)
+    assert time.perf_counter() - t0 < 10
+    assert_one_line_error(result, 2, str(config), *needles)
+    assert_intact(earlier)
+
+
+def _alias_bomb() -> str:
+    """Nine nested aliases of nine (10^9 leaves once expanded) as the finger."""
+    lines = ["l0: &l0 [lol, lol, lol, lol, lol, lol, lol, lol, lol]"]
+    lines += [f"l{i}: &l{i} [" + ", ".join([f"*l{i - 1}"] * 9) + "]" for i in range(1, 9)]
+    return "\n".join(lines) + "\nfinger: *l8\n"
+
+
+YAML_CASES = [
+    ("1 billion laughs", lambda: _alias_bomb() + yaml.safe_dump(
+        {k: v for k, v in RAW.items() if k != "finger"}, sort_keys=False),
+     ["l1[0]", "a YAML alias (*name) is not allowed"]),
+    ("8 50,000 nested lists", lambda: "finger: " + "[" * 50_000 + "\n",
+     ["finger[0][0]", "nested deeper than 20 levels"]),
+    ("a 5000-digit integer", lambda: PAPER.read_text().replace("points: 201", "points: " + "9" * 5000),
+     ["invalid YAML value"]),
+    ("a 2 MB config", lambda: PAPER.read_text() + "#" * 2_000_000 + "\n",
+     ["larger than 1000000 bytes"]),
+]
+
+
+@pytest.mark.parametrize("case, text, needles", YAML_CASES, ids=[c[0] for c in YAML_CASES])
+def test_hostile_yaml_is_refused_at_once(tmp_path, case, text, needles):
+    config = tmp_path / "hostile.yaml"
+    config.write_text(text())
+    t0 = time.perf_counter()
+    result = finger("check", config)
+    assert time.perf_counter() - t0 < 10
+    assert_one_line_error(result, 2, str(config), *needles)
+
+
+def test_case7_a_power_chain_on_the_command_line(earlier):
+    t0 = time.perf_counter()
+    result = finger("sweep", PAPER, "-m", "a", "--model", "qsm", "--step", "10**10**10 um",
+                    "-o", earlier[0])
+    assert time.perf_counter() - t0 < 10
+    assert_one_line_error(result, 2, "--step", "'10**10**10 um'", "no chains")
+    assert_intact(earlier)
+
+
+def _console(*args, **kwargs) -> subprocess.CompletedProcess:
+    exe = Path(sys.executable).with_name("finger")
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "cli.main"]
+    return subprocess.run([*cmd, *map(str, args)], capture_output=True, text=True, cwd=ROOT,
+                          timeout=60, **kwargs)
+
+
+@pytest.mark.parametrize("c", ["200 mm", "1e308 mm"])
+def test_case2_no_numpy_warning_before_the_error(tmp_path, c):
+    """A real process: numpy's RuntimeWarning would be printed on stderr (pytest
+    would catch it in-process)."""
+    config = write_config(tmp_path, setting("finger.geometry.c", c))
+    proc = _console("check", config)
+    assert proc.returncode == 2
+    assert proc.stderr.count("\n") == 1 and "Warning" not in proc.stderr, proc.stderr
+    assert "finger.geometry.c" in proc.stderr or "four-bar workspace" in proc.stderr
+
+
+def test_case10_dev_zero_under_a_memory_limit():
+    """``ulimit -v 4000000; finger check /dev/zero``: the file is read up to the size
+    limit only."""
+    import resource
+
+    def limit():
+        resource.setrlimit(resource.RLIMIT_AS, (4_000_000 * 1024, 4_000_000 * 1024))
+
+    proc = _console("check", "/dev/zero", preexec_fn=limit)
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr == "error: /dev/zero: is larger than 1000000 bytes, the limit of a config file\n"
