@@ -58,7 +58,7 @@ class Dimension:
 #: Sign conditions of a quantity (``parse_quantity``'s ``bound``).
 POSITIVE, NON_NEGATIVE = "positive", "non-negative"
 
-LENGTH = Dimension("length", "m", "6 mm", 10.0, 1e-9, "1 nm .. 10 m")
+LENGTH = Dimension("length", "m", "6 mm", 10.0, 1e-9, "|x| <= 10 m, >= 1 nm where positive")
 ANGLE = Dimension("angle", "rad", "134.5 deg", 2 * math.pi, 0.0, "-360 deg .. 360 deg")
 TORSIONAL_STIFFNESS = Dimension("torsional stiffness", "N*m/rad", "1 N*mm/rad", 1e6, 0.0,
                                 "at most 1e6 N*m/rad")
@@ -356,8 +356,8 @@ MAX_NESTING = 20
 #: Most rho0 points of a run (sweep.points, a QSM step's grid): 2e6 rows of ~45
 #: columns are ~0.7 GB in memory.
 MAX_POINTS = 2_000_001
-#: Longest mechanism name: it becomes part of file names (qsm_<name>_<step>_<variant>.mcap
-#: behind a '.<name>.tmp-PID' prefix), which a file system limits to 255 bytes.
+#: Longest mechanism name: it becomes part of file names (qsm_<name>_<step>_<variant>.parquet),
+#: which a file system limits to 255 bytes.
 MAX_NAME = 64
 
 _Values = dict[str, dict[str, Any]]  # section -> key -> SI float or (x, y)

@@ -49,8 +49,9 @@ MANIFEST_FORMAT = "finger-manifest/1"
 #: Prefix of a run's staging folder inside the output folder.
 STAGE_PREFIX = ".finger-run-"
 #: Names of what a run leaves while it works, with the PID of the process:
-#: temporary files (``.ksm_a.parquet.tmp-123``), replaced folders (``.report.old-123``)
-#: and staging folders (``.finger-run-123-x1y2``).
+#: temporary files (``.ksm_a.parquet.tmp-123``), staging folders
+#: (``.finger-run-123-x1y2``) and the replaced report folders of earlier versions
+#: (``.report.old-123``).
 _LEFTOVER = re.compile(r"\A\..+\.(?:tmp|old)-(\d+)\Z|\A\.finger-run-(\d+)-[^/]+\Z")
 
 
@@ -357,7 +358,10 @@ def _undo(moves: list[_Move]) -> None:
     """Reverse what ``_apply`` did, newest first: each new file back where it came
     from, each replaced file back in place."""
     for move in reversed(moves):
-        if move.moved_in:
-            os.replace(move.target, move.source)
-        if move.put_aside:
-            os.replace(move.aside, move.target)
+        try:
+            if move.moved_in:
+                os.replace(move.target, move.source)
+            if move.put_aside:
+                os.replace(move.aside, move.target)
+        except OSError:  # restore the others; the commit's own error is what is reported
+            continue

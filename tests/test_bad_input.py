@@ -225,7 +225,7 @@ def _long_name(data):
 
 HOSTILE_CASES = [
     ("2 c of 1e308 mm", setting("finger.geometry.c", "1e308 mm"),
-     ["finger.geometry.c = '1e308 mm'", "outside the physical bounds of a length (1 nm .. 10 m)"]),
+     ["finger.geometry.c = '1e308 mm'", "outside the physical bounds of a length (|x| <= 10 m, >= 1 nm where positive)"]),
     ("3 l_x of 1e308 m", setting("finger.geometry.l_x", "1e308 m"),
      ["finger.geometry.l_x = '1e308 m'", "physical bounds"]),
     ("4 p_c at the origin", setting("finger.object.p_c", ["0 mm", "0 mm"]),
