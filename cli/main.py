@@ -187,7 +187,7 @@ def main(ctx, verbose, quiet, debug, out, overwrite):
 
     Quantities accept units (20um, 0.02 mm); a bare number is in the unit the
     option states. Exit codes: 0 ok, 2 invalid input, 3 numerical failure,
-    130 interrupted.
+    130 interrupted (143 SIGTERM, 129 SIGHUP).
     """
     from core import numba_cache
 

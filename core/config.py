@@ -45,9 +45,9 @@ class Dimension:
     name: str
     si: str
     example: str
-    largest: float
-    smallest: float
-    shown: str  # the bounds as written in messages and docs/cli.md
+    largest: float = math.inf  # a new dimension without stated bounds: finite only
+    smallest: float = 0.0
+    shown: str = "finite"  # the bounds as written in messages and docs/cli.md
 
     def describe(self) -> str:
         """'a length (e.g. '6 mm')', used in error messages."""
