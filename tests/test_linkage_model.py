@@ -84,8 +84,10 @@ def report():
 
 
 def sample_rows(rows):
-    """Indices of the first, middle and last row of every contact state, and every event."""
+    """Indices of the first, middle and last row of every contact state, every event, and
+    nine rows evenly spread along the sweep."""
     idx = set(np.flatnonzero(rows[:, lksm.R_EVENT] == 1.0))
+    idx |= set(np.linspace(0, len(rows) - 1, 9).round().astype(int))
     for s in np.unique(rows[:, lksm.R_STATE]):
         where = np.flatnonzero(rows[:, lksm.R_STATE] == s)
         idx |= {where[0], where[len(where) // 2], where[-1]}
@@ -122,9 +124,9 @@ def check_derivatives(p: Probe, psi, label: str):
 
 @pytest.mark.parametrize("case", CASES, ids=IDS)
 def test_finite_differences_along_the_sweep(configs, sweeps, case):
-    """At the sweep's equilibria in every contact state (first, middle, last row of each,
-    and every event row, in the state after the event), and at a random psi within
-    PERTURB of each: S, K_M, G and Q2 equal their finite differences."""
+    """At the sweep's equilibria in every contact state (``sample_rows``; an event row in
+    the state after the event), and at a random psi within PERTURB of each: S, K_M, G and
+    Q2 equal their finite differences."""
     f, m = case
     cl = configs[f].mechanisms[m]
     rows = sweeps[case]
