@@ -30,18 +30,34 @@ def command(config, out, overwrite):
     from another config are not replaced unless --overwrite. DIR/report is
     replaced once the new report is complete.
 
+    A linkage config (a linkage: section, docs/linkage.md) gets its generic
+    counterpart: per mechanism the phalanx angles and the actuator against
+    the command, the linkage drawn at rest and at the end, its closing
+    sequence and a GIF; the paths in the plane of the first two phalanx
+    angles by contact state; the QSM error of each phalanx angle at each
+    qsm.steps (first mechanism); tables of events, grasp forces, QSM errors
+    and the linkages (docs/report.md).
+
     \b
     Examples:
       finger report
       finger report configs/paper.yaml -o outputs/paper
+      finger report configs/three-phalanx.yaml -o outputs/three
     """
-    from core.config import load_config
-    from core.report.build import build_report, planned_steps
+    from core.linkage_config import is_linkage_file
     from core.studies import default_config_path
 
     folder, overwrite = resolve_output(out, overwrite)
     path = config if config is not None else default_config_path()
-    total = planned_steps(load_config(path), folder)
+    if is_linkage_file(path):
+        from core.linkage_config import load_linkage_config
+        from core.report.linkage_report import build_linkage_report as build, planned_steps
+        load, gifs = load_linkage_config, "a grasp GIF per mechanism"
+    else:
+        from core.config import load_config as load
+        from core.report.build import build_report as build, planned_steps
+        gifs = "grasp.gif"
+    total = planned_steps(load(path), folder)
     with progress_bar(total, "report") as tick:
-        page = build_report(path, folder, progress=tick, overwrite=overwrite)
-    say(f"wrote {page} (figures, figures.pdf, grasp.gif and facts.json beside it)")
+        page = build(path, folder, progress=tick, overwrite=overwrite)
+    say(f"wrote {page} (figures, figures.pdf, {gifs} and facts.json beside it)")

@@ -714,17 +714,27 @@ def build_report(config_path, out_dir, progress: Progress | None = None, *,
     data = gather(config, out_dir, overwrite=overwrite, progress=progress)
     run_checks(data)
     _tick(progress, "checks")
+    return write_report(out_dir, data, progress, figures=make_figures, facts=collect_facts,
+                        tables=make_tables, html=render_html)
+
+
+def write_report(out_dir: Path, data, progress: Progress | None, *, figures, facts, tables, html) -> Path:
+    """Write ``out_dir/report`` from ``data``: ``figures(data, folder, progress)`` -> files
+    written, ``facts(data)`` -> ``tables.Facts`` (facts.json), ``tables(data, facts)``,
+    ``html(data, facts, tables, files)`` (index.html). Built in a temporary folder beside
+    it and swapped in once complete: a failed build leaves the previous report intact.
+    Returns the page's path (also the linkage report's, ``core.report.linkage_report``)."""
     final = out_dir / REPORT_DIR
     tmp = out_dir / f".{REPORT_DIR}.tmp-{os.getpid()}"
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
     try:
-        files = make_figures(data, tmp, progress)
-        facts = collect_facts(data)
-        tables = make_tables(data, facts)
-        (tmp / "facts.json").write_text(json.dumps(facts.as_dict(), indent=1, sort_keys=True) + "\n",
+        files = figures(data, tmp, progress)
+        quoted = facts(data)
+        made = tables(data, quoted)
+        (tmp / "facts.json").write_text(json.dumps(quoted.as_dict(), indent=1, sort_keys=True) + "\n",
                                         encoding="utf-8")
-        (tmp / "index.html").write_text(render_html(data, facts, tables, files), encoding="utf-8")
+        (tmp / "index.html").write_text(html(data, quoted, made, files), encoding="utf-8")
         _tick(progress, "index.html")
         _swap(tmp, final)
     except BaseException:

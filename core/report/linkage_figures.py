@@ -304,6 +304,42 @@ def animate_linkage(compiled: CompiledLinkage, rows, path: Path, *, frames=60, f
     return Path(path)
 
 
+def shade_contact_count(ax, u, state, n_contacts: int) -> None:
+    """Shade the command axis of ``ax`` (values ``u``, display unit) by the number of
+    contacts established in each row's state mask: white for none, greyer for more."""
+    count = np.array([bin(int(s)).count("1") for s in state])
+    C = max(n_contacts, 1)
+    start = 0
+    for i in range(1, u.size + 1):
+        if i == u.size or count[i] != count[start]:
+            hi = u[i] if i < u.size else u[-1]
+            ax.axvspan(u[start], hi, color=str(1.0 - 0.3 * count[start] / C), lw=0, zorder=0)
+            start = i
+
+
+def event_changes(names, state, k: int) -> list[tuple[str, str]]:
+    """(contact, "established" or "released") of each contact the event row k changes."""
+    before = int(state[k - 1]) if k > 0 else 0
+    return [(c, "established" if (int(state[k]) >> i) & 1 else "released")
+            for i, c in enumerate(names.contacts) if ((before ^ int(state[k])) >> i) & 1]
+
+
+def mark_events(ax, names, u, state, event, unit: str, curves=()) -> None:
+    """A dash-dotted line at every contact event (rows with ``event``) of the command
+    axis ``u`` [display unit], named with what it changes and its command value; each
+    of ``curves`` (y arrays on ``ax``) gets a dot there."""
+    for n_ev, k in enumerate(np.flatnonzero(event)):
+        ax.axvline(u[k], color="0.3", lw=0.8, ls="-.")
+        for y in curves:
+            ax.plot(u[k], y[k], "ko", ms=3.5)
+        text = "\n".join(f"{c} {what}" for c, what in event_changes(names, state, k))
+        right = u[k] > u[0] + 0.8 * (u[-1] - u[0])  # near the right edge: text to the left
+        ax.annotate(f"{text}\n{u[k]:.4g} {unit}", (u[k], 1.0 - 0.1 * (n_ev % 3)), xycoords=("data", "axes fraction"),
+                    xytext=(-3 if right else 3, -3), textcoords="offset points", va="top", fontsize=6.5,
+                    ha="right" if right else "left",
+                    bbox=dict(fc="white", ec="none", alpha=0.7, pad=0.5))
+
+
 def plot_closing_sequence(compiled: CompiledLinkage, rows, *, ax=None, title=None):
     """Each phalanx's angle relative to the previous one [rad] (``layout.phalanx_angles``)
     against the command along the KSM rows ``rows``; the command axis shaded by the
@@ -311,38 +347,136 @@ def plot_closing_sequence(compiled: CompiledLinkage, rows, *, ax=None, title=Non
     fig, ax = _axes(ax, figsize=(6.4, 4.2))
     lk, names = compiled.linkage, compiled.names
     r = layout.split_rows(lk, rows)
-    f = COMMAND_DISPLAY[names.actuator][3]
+    _, _, unit, f = COMMAND_DISPLAY[names.actuator]
     u = r.u * f
     angles = np.unwrap(np.array([layout.phalanx_angles(lk, q) for q in r.q]), axis=0)
-    count = np.array([bin(int(s)).count("1") for s in r.state])
-    C = max(len(names.contacts), 1)
-    start = 0
-    for i in range(1, u.size + 1):
-        if i == u.size or count[i] != count[start]:
-            hi = u[i] if i < u.size else u[-1]
-            ax.axvspan(u[start], hi, color=str(1.0 - 0.3 * count[start] / C), lw=0, zorder=0)
-            start = i
+    shade_contact_count(ax, u, r.state, len(names.contacts))
     styles = itertools.cycle(["-", "--", "-.", ":"])
     for i, b in enumerate(lk.phalanx):
         ax.plot(u, angles[:, i], color="k", ls=next(styles), lw=1.5, label=names.bodies[b].replace("_", " "))
-    for n_ev, k in enumerate(np.flatnonzero(r.event)):
-        before = int(r.state[k - 1]) if k > 0 else 0
-        changed = [(c, "established" if (int(r.state[k]) >> i) & 1 else "released")
-                   for i, c in enumerate(names.contacts) if ((before ^ int(r.state[k])) >> i) & 1]
-        ax.axvline(u[k], color="0.3", lw=0.8, ls="-.")
-        ax.plot([u[k]] * angles.shape[1], angles[k], "ko", ms=3.5)
-        text = "\n".join(f"{c} {what}" for c, what in changed)
-        unit = COMMAND_DISPLAY[names.actuator][2]
-        right = u[k] > u[0] + 0.8 * (u[-1] - u[0])  # near the right edge: text to the left
-        ax.annotate(f"{text}\n{u[k]:.4g} {unit}", (u[k], 1.0 - 0.1 * (n_ev % 3)), xycoords=("data", "axes fraction"),
-                    xytext=(-3 if right else 3, -3), textcoords="offset points", va="top", fontsize=6.5,
-                    ha="right" if right else "left",
-                    bbox=dict(fc="white", ec="none", alpha=0.7, pad=0.5))
+    mark_events(ax, names, u, r.state, r.event, unit, curves=angles.T)
     ax.set_xlim(u[0], u[-1])
     ax.set_xlabel(command_label(compiled))
     ax.set_ylabel("phalanx angle, relative to the previous [rad]")
     ax.legend(fontsize=8, loc="lower right", framealpha=0.9)
     ax.set_title(title or f"Closing sequence: {compiled.name}", fontsize=9)
+    return fig
+
+
+# --- the report's figures (core.report.linkage_report), from dataset tables ---------------
+#: The actuator's own quantity in a dataset (core.linkage_study): column, axis label, unit,
+#: factor from SI, and the command it follows when nothing resists (None: a torque command).
+ACTUATOR_DISPLAY = {
+    "prismatic": ("rho", "actual actuator length ρ", "mm", MM, "ρ = ρ0"),
+    "rotary": ("motor_angle", "motor joint angle", "deg", 180.0 / math.pi, "angle = angle0"),
+    "torque": ("motor_angle", "motor joint angle", "deg", 180.0 / math.pi, None),
+}
+DEG = 180.0 / math.pi
+#: Colours of the contact states (bitmasks) of Fig. 5, by state value.
+STATE_CMAP = "tab10"
+
+
+def _u(compiled, run, command) -> np.ndarray:
+    return np.asarray(run[command], float) * COMMAND_DISPLAY[compiled.names.actuator][3]
+
+
+def plot_linkage_fig4(compiled: CompiledLinkage, run, command: str, *, title=None):
+    """Fig. 4 for any linkage: each phalanx's angle relative to the previous one [deg]
+    (left axis) and the actuator's own quantity (rho [mm] or the motor angle [deg],
+    right axis) against the command, from a KSM dataset table ``run`` (its columns);
+    the command axis shaded by the number of established contacts, events marked."""
+    fig, ax = _axes(None, figsize=(6.8, 4.4))
+    names = compiled.names
+    _, _, unit, _ = COMMAND_DISPLAY[names.actuator]
+    u = _u(compiled, run, command)
+    state, event = np.asarray(run["contact_state"]), np.asarray(run["is_event"], bool)
+    shade_contact_count(ax, u, state, len(names.contacts))
+    styles = itertools.cycle(["-", "--", "-.", ":"])
+    curves, handles = [], []
+    for b in names.phalanges:
+        y = np.asarray(run[f"phalanx_{b}"], float) * DEG
+        curves.append(y)
+        handles += ax.plot(u, y, color="k", ls=next(styles), lw=1.5, label=b.replace("_", " "))
+    column, label, a_unit, a_f, free = ACTUATOR_DISPLAY[names.actuator]
+    right = ax.twinx()
+    handles += right.plot(u, np.asarray(run[column], float) * a_f, color=ACTUATOR_COLOR, lw=1.6,
+                          label=label.split(" ", 1)[1] if names.actuator == "prismatic" else label)
+    if free is not None:
+        handles += right.plot(u, u, color=ACTUATOR_COLOR, lw=0.8, ls=":", label=free)
+    right.set_ylabel(f"{label} [{a_unit}]", color=ACTUATOR_COLOR)
+    right.tick_params(axis="y", colors=ACTUATOR_COLOR)
+    mark_events(ax, names, u, state, event, unit, curves=curves)
+    ax.set_xlim(u[0], u[-1])
+    ax.set_xlabel(command_label(compiled))
+    ax.set_ylabel("phalanx angle, relative to the previous [deg]")
+    ax.legend(handles=handles, fontsize=8, loc="lower right", framealpha=0.9)
+    ax.set_title(title or f"Configuration and actuator along the sweep: {compiled.name}", fontsize=9)
+    return fig
+
+
+def plot_linkage_fig5(compiled: dict, runs: dict, *, title=None):
+    """Fig. 5 for any linkage: the path of every mechanism (``compiled``, ``runs``: name ->
+    CompiledLinkage, KSM dataset table) in the plane of the first two phalanx angles [deg]
+    (the second relative to the first), each point coloured by its contact state
+    (bitmask), the contact events circled and named."""
+    fig, ax = _axes(None, figsize=(6.4, 5.0))
+    cmap = plt.get_cmap(STATE_CMAP)
+    styles = itertools.cycle(["-", "--", "-.", ":"])
+    seen = {}
+    for i_m, (m, run) in enumerate(runs.items()):
+        cl = compiled[m]
+        b1, b2 = cl.names.phalanges[:2]
+        x = np.asarray(run[f"phalanx_{b1}"], float) * DEG
+        y = np.asarray(run[f"phalanx_{b2}"], float) * DEG
+        state, event = np.asarray(run["contact_state"], int), np.asarray(run["is_event"], bool)
+        ax.plot(x, y, color="0.3", ls=next(styles), lw=1.0, label=f"{m}", zorder=2)
+        for s in np.unique(state):
+            on = state == s
+            label = None if int(s) in seen else f"state {int(s):b}: {contacts_text(cl, int(s))}"
+            seen[int(s)] = True
+            ax.plot(x[on], y[on], "o", ls="none", ms=3.2, color=cmap(int(s) % 10), label=label, zorder=3)
+        ax.plot(x[event], y[event], "o", ls="none", ms=8, mfc="none", mec="k", mew=1.2, zorder=4)
+        for k in np.flatnonzero(event):
+            text = ", ".join(f"{c} {what[:3]}." for c, what in event_changes(cl.names, state, k))
+            ax.annotate(f"{m}: {text}", (x[k], y[k]), xytext=(6, -9 - 8 * i_m), textcoords="offset points",
+                        fontsize=6.5)  # one line per mechanism: events at the same point stay legible
+        ax.set_xlabel(f"{b1.replace('_', ' ')} angle [deg]")
+        ax.set_ylabel(f"{b2.replace('_', ' ')} angle, relative to {b1.replace('_', ' ')} [deg]")
+    ax.grid(True, lw=0.3, color="0.85")
+    ax.legend(fontsize=7, loc="best", framealpha=0.9)
+    ax.set_title(title or "The mechanisms in the plane of the first two phalanx angles", fontsize=9)
+    return fig
+
+
+def plot_linkage_fig6(compiled: CompiledLinkage, errors: dict, command: str, *, stages=None, title=None):
+    """Fig. 6 for any linkage: |QSM - KSM| [rad] of each phalanx angle (one panel each)
+    against the command, one line per QSM step, log scale. ``errors``: step (SI) ->
+    QSM dataset table (its ``err_phalanx_*`` columns); ``stages``, a KSM table, shades
+    the contact states. Exact zeros (the start point) are left out."""
+    from core.report.figures import envelope
+
+    names = compiled.names
+    _, sym, unit, f = COMMAND_DISPLAY[names.actuator]
+    F = len(names.phalanges)
+    fig, axes = plt.subplots(F, 1, figsize=(6.4, 1.9 + 1.5 * F), sharex=True, layout="constrained",
+                             squeeze=False)
+    for ax, b in zip(axes[:, 0], names.phalanges):
+        if stages is not None:
+            shade_contact_count(ax, _u(compiled, stages, command), np.asarray(stages["contact_state"]),
+                                len(names.contacts))
+        for (step, run), ls in zip(sorted(errors.items(), reverse=True), itertools.cycle(["-", "--", "-.", ":"])):
+            u, err = _u(compiled, run, command), np.abs(np.asarray(run[f"err_phalanx_{b}"], float))
+            keep = err > 0
+            xs, ys = envelope(u[keep], err[keep])
+            ax.plot(xs, ys, ls=ls, color="k", lw=1.1, label=f"Δ{sym} = {step * f:g} {unit} ({u.size - 1} steps)")
+        ax.set_yscale("log")
+        ax.set_ylabel(f"{b.replace('_', ' ')}\n|QSM − KSM| [rad]", fontsize=8)
+    axes[0, 0].legend(fontsize=7, loc="lower right", framealpha=0.9)
+    axes[-1, 0].set_xlabel(command_label(compiled))
+    axes[0, 0].set_title(title or f"QSM against KSM: {compiled.name}", fontsize=9)
+    if stages is not None:
+        u = _u(compiled, stages, command)
+        axes[-1, 0].set_xlim(u[0], u[-1])
     return fig
 
 
@@ -383,7 +517,8 @@ def main(argv=None) -> int:
 
 
 __all__ = ["LinkageDrawing", "LinkageArtists", "plot_linkage", "plot_linkage_poses", "row_pose", "animate_linkage",
-           "plot_closing_sequence", "frame_rows", "zigzag", "sweep_rows", "main"]
+           "plot_closing_sequence", "plot_linkage_fig4", "plot_linkage_fig5", "plot_linkage_fig6",
+           "shade_contact_count", "mark_events", "event_changes", "frame_rows", "zigzag", "sweep_rows", "main"]
 
 if __name__ == "__main__":
     sys.exit(main())
