@@ -376,6 +376,13 @@ DEG = 180.0 / math.pi
 STATE_CMAP = "tab10"
 
 
+def phalanx_degrees(values) -> np.ndarray:
+    """A dataset's phalanx angle [rad] along a sweep in deg, wrapped to [-180, 180) at the
+    first row and continuous after (a body's rotation is known modulo a turn)."""
+    wrapped = (np.asarray(values, float) + np.pi) % (2.0 * np.pi) - np.pi
+    return np.unwrap(wrapped) * DEG
+
+
 def _u(compiled, run, command) -> np.ndarray:
     return np.asarray(run[command], float) * COMMAND_DISPLAY[compiled.names.actuator][3]
 
@@ -394,7 +401,7 @@ def plot_linkage_fig4(compiled: CompiledLinkage, run, command: str, *, title=Non
     styles = itertools.cycle(["-", "--", "-.", ":"])
     curves, handles = [], []
     for b in names.phalanges:
-        y = np.asarray(run[f"phalanx_{b}"], float) * DEG
+        y = phalanx_degrees(run[f"phalanx_{b}"])
         curves.append(y)
         handles += ax.plot(u, y, color="k", ls=next(styles), lw=1.5, label=b.replace("_", " "))
     column, label, a_unit, a_f, free = ACTUATOR_DISPLAY[names.actuator]
@@ -426,8 +433,7 @@ def plot_linkage_fig5(compiled: dict, runs: dict, *, title=None):
     for i_m, (m, run) in enumerate(runs.items()):
         cl = compiled[m]
         b1, b2 = cl.names.phalanges[:2]
-        x = np.asarray(run[f"phalanx_{b1}"], float) * DEG
-        y = np.asarray(run[f"phalanx_{b2}"], float) * DEG
+        x, y = phalanx_degrees(run[f"phalanx_{b1}"]), phalanx_degrees(run[f"phalanx_{b2}"])
         state, event = np.asarray(run["contact_state"], int), np.asarray(run["is_event"], bool)
         ax.plot(x, y, color="0.3", ls=next(styles), lw=1.0, label=f"{m}", zorder=2)
         for s in np.unique(state):
@@ -518,7 +524,7 @@ def main(argv=None) -> int:
 
 __all__ = ["LinkageDrawing", "LinkageArtists", "plot_linkage", "plot_linkage_poses", "row_pose", "animate_linkage",
            "plot_closing_sequence", "plot_linkage_fig4", "plot_linkage_fig5", "plot_linkage_fig6",
-           "shade_contact_count", "mark_events", "event_changes", "frame_rows", "zigzag", "sweep_rows", "main"]
+           "phalanx_degrees", "shade_contact_count", "mark_events", "event_changes", "frame_rows", "zigzag", "sweep_rows", "main"]
 
 if __name__ == "__main__":
     sys.exit(main())

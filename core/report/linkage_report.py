@@ -208,7 +208,7 @@ def _command(cfg):
 def collect_facts(data: LinkageReportData):
     """Every number the page quotes (``tables.Facts``; SI values, display texts)."""
     from core.linkage_study import _step_label
-    from core.report.linkage_figures import ACTUATOR_DISPLAY
+    from core.report.linkage_figures import ACTUATOR_DISPLAY, phalanx_degrees
     from core.report.tables import Facts
 
     cfg, facts = data.config, Facts()
@@ -234,7 +234,8 @@ def collect_facts(data: LinkageReportData):
         for c, v in d["min_compressive_force_N"].items():
             facts.add(f"{m}.min_compressive.{c}", v, ".4g", "N", source=src)
         for b in n.phalanges:
-            facts.add(f"{m}.end.{b}", run.values(f"phalanx_{b}")[-1], ".2f", "deg", scale=DEG, source=src)
+            end = phalanx_degrees(run.values(f"phalanx_{b}"))[-1] / DEG  # [rad], as drawn
+            facts.add(f"{m}.end.{b}", end, ".2f", "deg", scale=DEG, source=src)
         column, _, a_unit, a_f, _ = ACTUATOR_DISPLAY[n.actuator]
         facts.add(f"{m}.end.{column}", run.values(column)[-1], ".4g", a_unit, scale=a_f, source=src)
     m, s = data.figure_mechanism, data.error_summary
