@@ -137,7 +137,9 @@ def test_finite_differences_along_the_sweep(configs, sweeps, case):
         states.add(p.mask)
         check_derivatives(p, p.psi, f.split(".")[0])
         check_derivatives(p, p.psi + PERTURB * rng.uniform(-1, 1, p.psi.size), f.split(".")[0])
-    expected = {"paper-linkage.yaml": {0, 1, 3}, "three-phalanx.yaml": {0, 1, 3, 5, 7}}[f]
+    # The frictionless three-phalanx finger ejects its middle phalanx (state 7 -> 5).
+    expected = {("paper-linkage.yaml", m): {0, 1, 3}, ("three-phalanx.yaml", "stick"): {0, 1, 3, 7},
+                ("three-phalanx.yaml", "frictionless"): {0, 1, 3, 5, 7}}[f, m]
     assert states == expected
 
 

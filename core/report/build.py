@@ -715,14 +715,25 @@ def build_report(config_path, out_dir, progress: Progress | None = None, *,
     data = gather(config, out_dir, overwrite=overwrite, progress=progress)
     run_checks(data)
     _tick(progress, "checks")
+    return write_report(out_dir, data, progress, figures=make_figures, facts=collect_facts,
+                        tables=make_tables, html=render_html)
+
+
+def write_report(out_dir: Path, data, progress: Progress | None, *, figures, facts, tables, html) -> Path:
+    """Write ``out_dir/report`` from ``data``: ``figures(data, folder, progress)`` -> files
+    written, ``facts(data)`` -> ``tables.Facts`` (facts.json), ``tables(data, facts)``,
+    ``html(data, facts, tables, files)`` (index.html). Built in the run's staging folder
+    and committed in one step (``core.output``) once complete: a failed build leaves the
+    previous report intact. Returns the page's path (also the linkage report's,
+    ``core.report.linkage_report``)."""
     with OutputSession(out_dir, overwrite=True, study=None) as session:
         tmp = session.stage_folder(REPORT_DIR)
-        files = make_figures(data, tmp, progress)
-        facts = collect_facts(data)
-        tables = make_tables(data, facts)
-        (tmp / "facts.json").write_text(json.dumps(facts.as_dict(), indent=1, sort_keys=True) + "\n",
+        files = figures(data, tmp, progress)
+        quoted = facts(data)
+        made = tables(data, quoted)
+        (tmp / "facts.json").write_text(json.dumps(quoted.as_dict(), indent=1, sort_keys=True) + "\n",
                                         encoding="utf-8")
-        (tmp / "index.html").write_text(render_html(data, facts, tables, files), encoding="utf-8")
+        (tmp / "index.html").write_text(html(data, quoted, made, files), encoding="utf-8")
         _tick(progress, "index.html")
         session.commit()
     return out_dir / REPORT_DIR / "index.html"

@@ -95,6 +95,14 @@ class Linkage(NamedTuple):
     scale: np.ndarray
 
 
+# Rows of ``Work.vec``, the n-vectors each kernel owns (so that no callee
+# overwrites a caller's): Newton's step and trial point, the continuation guess
+# and sub-step point, T and its right-hand side, the psi change of a pose, and
+# three for the energy terms.
+V_STEP, V_TRIAL, V_GUESS, V_CUR, V_T, V_RHS, V_DPSI, V_TERM_A, V_TERM_B, V_TERM_C = range(10)
+N_VEC = 10
+
+
 class Work(NamedTuple):
     """Per-configuration arrays the kernels fill (one allocation per solver run).
 
@@ -106,7 +114,7 @@ class Work(NamedTuple):
     d2q/dpsi2 [m, n, n]; per body, ``om`` = d theta/d psi [B, n] and ``mom`` [B, n, 2]
     (so that dX/dpsi_a = R90 (om_a X - mom_a) for any point X of the body),
     ``om2`` [B, n, n], ``mom2`` [B, n, n, 2] (their psi-derivatives).
-    Statics: ``S`` [n], ``K`` [n, n]; ``vec`` [8, n] and ``mat`` [4, max(n, 2L), max(n, 2L) + n*n]
+    Statics: ``S`` [n], ``K`` [n, n]; ``vec`` [N_VEC, n] (rows ``V_*``) and ``mat`` [4, max(n, 2L), max(n, 2L) + n*n]
     are scratch. ``contact_pt`` [C, 2]: the frozen material point of each
     established stick contact, in its body's frame [m]. ``state`` [C]: 1 where
     the contact is established. ``q_keep`` [4, m]: saved q vectors (a trial that
@@ -153,7 +161,7 @@ def new_work(lk: Linkage) -> Work:
         phi=np.zeros(L2), phi_q=np.zeros((L2, m)), E=np.zeros((m, n)), Q2=np.zeros((m, n, n)),
         om=np.zeros((B, n)), mom=np.zeros((B, n, 2)), om2=np.zeros((B, n, n)),
         mom2=np.zeros((B, n, n, 2)), S=np.zeros(n), K=np.zeros((n, n)),
-        vec=np.zeros((8, n)), mat=np.zeros((4, side, side + n * n)),
+        vec=np.zeros((N_VEC, n)), mat=np.zeros((4, side, side + n * n)),
         contact_pt=np.zeros((C, 2)), state=np.zeros(C, dtype=np.int64),
         q_keep=np.zeros((4, m)), k_scale=np.ones(C),
     )

@@ -23,6 +23,8 @@ import math
 
 from numba import njit
 
+from .arrays import V_DPSI
+
 CLOSURE_TOL = 1e-13  # |Phi|_inf relative to the linkage's length scale
 MAX_CLOSURE = 40
 MAX_CLOSURE_STEP = 0.5  # [rad] a larger Newton step on lambda is a jump between assembly modes
@@ -279,8 +281,31 @@ def configure(lk, wk, psi, mode_sign, second=True):
 
     Returns False outside the workspace of the assembly mode ``mode_sign``.
     """
+    _predict_lambda(lk, wk, psi)
     for a in range(psi.shape[0]):
         wk.q[lk.psi_idx[a]] = psi[a]
     if not close_loops(lk, wk, mode_sign):
         return False
     return derivatives(lk, wk, second)
+
+
+@njit(cache=True)
+def _predict_lambda(lk, wk, psi):
+    """lambda += G (psi - psi_now), G from ``wk.E``: the start of loop closure, within
+    O(|d psi|^2) of the solution, so that it usually closes in one Newton iteration.
+    Skipped where E is not finite or the change is large (E from another pose)."""
+    n, L2 = psi.shape[0], lk.lam_idx.shape[0]
+    d = wk.vec[V_DPSI]
+    for a in range(n):
+        d[a] = psi[a] - wk.q[lk.psi_idx[a]]
+    for k in range(L2):
+        j = lk.lam_idx[k]
+        dl = 0.0
+        for a in range(n):
+            dl += wk.E[j, a] * d[a]
+        if not (abs(dl) < MAX_CLOSURE_STEP):
+            return
+    for k in range(L2):
+        j = lk.lam_idx[k]
+        for a in range(n):
+            wk.q[j] += wk.E[j, a] * d[a]

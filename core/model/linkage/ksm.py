@@ -34,7 +34,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .arrays import STICK, borrowed
+from .arrays import STICK, V_CUR, V_GUESS, V_STEP, V_T, V_TRIAL, borrowed
 from .kinematics import configure, solve_in_place, world_point
 from .statics import contact_axes, line_depth, release_value, statics_into, transmission_into
 
@@ -119,7 +119,7 @@ def newton(lk, wk, psi, u, mode):
     """
     n = psi.shape[0]
     tol = RESIDUAL_TOL * lk.scale[1]
-    d, trial = wk.vec[0], wk.vec[1]
+    d, trial = wk.vec[V_STEP], wk.vec[V_TRIAL]
     _keep(wk, 0)
     ok, norm = evaluate(lk, wk, psi, u, mode)
     if not ok:
@@ -167,7 +167,7 @@ def newton(lk, wk, psi, u, mode):
 def _predict(lk, wk, psi_from, du, out):
     """out = psi_from + T du with the K_M ``wk`` holds (falls back to psi_from)."""
     n = out.shape[0]
-    T = wk.vec[3]
+    T = wk.vec[V_T]
     for i in range(n):
         out[i] = psi_from[i]
     if du != 0.0 and transmission_into(lk, wk, T):
@@ -188,7 +188,7 @@ def solve_from(lk, wk, psi_from, u_from, u_to, mode, psi_out, have_K):
     (status, iterations); on OK ``wk`` holds the solution.
     """
     n = psi_from.shape[0]
-    guess = wk.vec[2]
+    guess = wk.vec[V_GUESS]
     total = 0
     _keep(wk, 1)
     status = NOT_CONVERGED
@@ -208,7 +208,7 @@ def solve_from(lk, wk, psi_from, u_from, u_to, mode, psi_out, have_K):
         if status == OK:
             psi_out[:] = guess
             return OK, total
-    cur = wk.vec[5]
+    cur = wk.vec[V_CUR]
     parts = 2
     while parts <= 4096:
         _restore(wk, 1)

@@ -28,7 +28,7 @@ import math
 
 from numba import njit
 
-from .arrays import FRICTIONLESS, PRISMATIC, ROTARY, TORQUE
+from .arrays import FRICTIONLESS, PRISMATIC, ROTARY, TORQUE, V_RHS, V_TERM_A, V_TERM_B, V_TERM_C
 from .kinematics import point_curvature, point_rate, solve_in_place, world_point
 
 
@@ -48,7 +48,7 @@ def _add_angle_term(lk, wk, J, force, stiff, want_K):
     The energy of an angle element is any phi(a); force = phi'(a), stiff = phi''(a).
     """
     n = lk.psi_idx.shape[0]
-    da = wk.vec[6]
+    da = wk.vec[V_TERM_A]
     for a in range(n):
         s = 0.0
         for k in range(lk.W.shape[1]):
@@ -99,7 +99,7 @@ def _add_spring_term(lk, wk, s, k, free_length, want_K):
     length = math.hypot(dx, dy)
     ux, uy = dx / length, dy / length
     tension = k * (length - free_length)
-    dl, ddx, ddy = wk.vec[5], wk.vec[6], wk.vec[7]
+    dl, ddx, ddy = wk.vec[V_TERM_A], wk.vec[V_TERM_B], wk.vec[V_TERM_C]
     for a in range(n):
         vax, vay = point_rate(wk, A, ax, ay, a)
         vbx, vby = point_rate(wk, B, bx, by, a)
@@ -182,7 +182,7 @@ def _add_stick_term(lk, wk, c, want_K):
     b, k = lk.ct_body[c], lk.ct_k[c] * wk.k_scale[c]
     x, y = world_point(lk, wk, b, wk.contact_pt[c, 0], wk.contact_pt[c, 1])
     ex, ey = x - lk.ct_anchor[c, 0], y - lk.ct_anchor[c, 1]
-    jx, jy = wk.vec[6], wk.vec[7]
+    jx, jy = wk.vec[V_TERM_A], wk.vec[V_TERM_B]
     for a in range(n):
         jx[a], jy[a] = point_rate(wk, b, x, y, a)
         wk.S[a] += k * (ex * jx[a] + ey * jy[a])
@@ -204,7 +204,7 @@ def _add_frictionless_term(lk, wk, c, want_K):
     tx, ty, nx, ny, ox, oy = contact_axes(lk, wk, c)
     ex, ey = ox - lk.ct_anchor[c, 0], oy - lk.ct_anchor[c, 1]
     delta = nx * ex + ny * ey
-    dd = wk.vec[7]
+    dd = wk.vec[V_TERM_A]
     for a in range(n):
         w = wk.om[b, a]
         vx, vy = point_rate(wk, b, ox, oy, a)
@@ -303,7 +303,7 @@ def transmission_into(lk, wk, out):
     Returns False where K_M is singular."""
     n = lk.psi_idx.shape[0]
     A = wk.mat[1]
-    rhs = wk.vec[4]
+    rhs = wk.vec[V_RHS]
     command_stiffness(lk, wk, rhs)
     for i in range(n):
         for k in range(n):
