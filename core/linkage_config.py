@@ -23,8 +23,8 @@ from typing import Any
 import numpy as np
 
 from core.config import (
-    ANGLE, LENGTH, LINEAR_STIFFNESS, TORSIONAL_STIFFNESS, ConfigError, Dimension,
-    QuantityError, _decode, _parse_yaml, _read_bytes, parse_quantity,
+    ANGLE, LENGTH, LINEAR_STIFFNESS, MAX_NAME, TORSIONAL_STIFFNESS, ConfigError, Dimension,
+    QuantityError, _NAME, _decode, _parse_yaml, _read_bytes, parse_quantity,
 )
 from core.model.linkage import arrays as la
 
@@ -128,8 +128,10 @@ def load_linkage_config(path) -> LinkageStudyConfig:
     compiled = {}
     for name, over in mechanisms.items():
         key = f"mechanisms.{name}"
-        if not isinstance(name, str) or not name.replace("_", "").replace("-", "").isalnum():
-            r.fail(key, "a mechanism name must be letters, digits, '_' or '-'", name)
+        if not isinstance(name, str) or not _NAME.match(name):
+            r.fail(key, "a mechanism name must be a string of letters, digits, '_', '-' or '.'", name)
+        if len(name) > MAX_NAME:
+            r.fail(key, f"a mechanism name is part of file names: at most {MAX_NAME} characters", name)
         over = {} if over is None else over
         r.mapping(over, key, ("description", *_LINKAGE_KEYS))
         description = over.get("description", "")

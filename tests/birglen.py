@@ -44,10 +44,7 @@ MOTOR_SPRING = "0.01 N*m/rad"
 #: Final torque [N*m]: all three contacts are established and compressive between
 #: about 0.069 and 0.098 N*m (c_2 turns tensile above; c_3 is not reached below).
 TORQUE = 0.085
-K_C = (1e4, 3e4, 1e5, 3e5, 1e6)   # contact stiffnesses [N/m] the KSM reaches
-#: Stiffer contacts, where the KSM fails (Newton's |S| cannot get below RESIDUAL_TOL
-#: times the torque scale: the round-off of k_c * delta exceeds it): shown in the table.
-K_C_FAILING = (1e7, 1e8)
+K_C = (1e4, 3e4, 1e5, 3e5, 1e6, 1e7, 1e8)   # contact stiffnesses [N/m]
 CONTACTS = ("c_1", "c_2", "c_3")
 GRASP_JOINTS = ("theta_1", "theta_2", "theta_3", "motor")   # ``Finger.formula``'s grasp
 R90 = np.array([[0.0, -1.0], [1.0, 0.0]])
@@ -285,7 +282,7 @@ def format_table(rows, f_ref, torque=TORQUE) -> str:
 
 def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
-        rows, f_ref, grasp = table(tmp, k_cs=K_C + K_C_FAILING)
+        rows, f_ref, grasp = table(tmp, k_cs=K_C)
     print(format_table(rows, f_ref))
     print("limiting grasp: theta_1..3, motor [deg] =", " ".join(f"{math.degrees(x):.6f}" for x in grasp))
     return 0

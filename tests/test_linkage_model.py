@@ -22,7 +22,6 @@ import pytest
 import yaml
 
 from core.linkage_config import load_linkage_config
-from core.model.errors import EquilibriumNotFound, WorkspaceExit
 from core.model.linkage import api as lapi
 from core.model.linkage import ksm as lksm
 from core.model.linkage.statics import joint_angle
@@ -216,7 +215,9 @@ def test_sympy_loop_closure_and_energy(configs, sweeps, sympy_models, m):
                 assert err <= LAMBDA_TOL, f"{name} at psi = {psi}: {got} vs {ref[name]}"
             q_ref = np.array([float(ref[n]) for n in names.tree_joints])
             at_ref = p.reposed(q_ref).at(psi)
-            assert np.abs(at_ref["q"] - q_ref).max() <= 1e-15   # the tool keeps it as given
+            # The tool keeps a closed configuration as given, but for the last Newton step
+            # its loop closure always takes: a change at round-off.
+            assert np.abs(at_ref["q"] - q_ref).max() <= 1e-13
             V_ref = float(model.V(tuple(psi), p.u, p.state, p.pts))
             for key, got, tol in (("V", at_ref["V"], V_RTOL), ("V_own", own["V"], V_RTOL_OWN)):
                 err = _v_error(got, V_ref)
@@ -243,7 +244,7 @@ def test_birglen_force_model(birglen):
     """With a torque actuator and frictionless contacts, all three contacts established and
     compressive at the final torque; the KSM's normal forces tend to f = J^-T T^-T t with
     a relative error falling like 1/k_c (slope 0.8 to 1.2 per decade on a log-log plot),
-    below 2 % at k_c = 1e6, and the 1/k_c extrapolation of the two stiffest within 1e-3."""
+    below 2e-4 at k_c = 1e8, and the 1/k_c extrapolation of the two stiffest within 1e-3."""
     rows, f_ref, grasp = birglen
     print("\n" + BG.format_table(rows, f_ref))
     assert np.all(f_ref > 0)
@@ -255,7 +256,7 @@ def test_birglen_force_model(birglen):
     err = np.array([r["err"] for r in rows])          # [k_c, contact]
     slope = -np.diff(np.log(err), axis=0) / np.diff(np.log(k))[:, None]
     assert np.all((0.8 < slope) & (slope < 1.2)), slope
-    assert err[-1].max() < 2e-2
+    assert err[-1].max() < 2e-4
     (k1, f1), (k2, f2) = [(r["k_c"], r["f"]) for r in rows[-2:]]
     extrapolated = (k2 * f2 - k1 * f1) / (k2 - k1)   # f(k) = f_inf + a / k
     assert np.all(np.abs(extrapolated - f_ref) / f_ref < 1e-3), extrapolated
@@ -268,17 +269,3 @@ def test_birglen_force_model(birglen):
     assert np.all((0.8 < grasp_slope) & (grasp_slope < 1.2)), grasp_slope
     assert off[-1] < 1e-3
     _note("birglen grasp [rad] at k_c = 1e6", off[-1])
-
-
-@pytest.mark.xfail(strict=True, raises=(WorkspaceExit, EquilibriumNotFound),
-                   reason="KSM cannot converge with k_c = 1e8 N/m: the round-off of |S| "
-                          "(~k_c * 1e-17 m * lever) exceeds RESIDUAL_TOL * torque scale "
-                          "(8.5e-12 N*m); reported as a workspace exit")
-def test_birglen_stiff_contacts(tmp_path):
-    with open(BG.CONFIG) as fh:
-        d = BG.variant(yaml.safe_load(fh), k_cs=(1e8,))
-    path = tmp_path / "stiff.yaml"
-    path.write_text(yaml.safe_dump(d, sort_keys=False))
-    cfg = load_linkage_config(path)
-    cl = cfg.mechanisms["k1e08"]
-    lapi.ksm_rows(cl.linkage, cl.q_closed, cl.mode_sign, cfg.sweep.grid())

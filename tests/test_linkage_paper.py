@@ -54,11 +54,14 @@ def test_same_rest_configuration(config):
 
 @pytest.mark.parametrize("m", MECHANISMS)
 def test_sweep_equals_closed_form(sweeps, m):
-    """Every row: the same rho0, contact state and psi to 1e-10 rad (both are polished
-    to round-off), and lambda equal to Eq. (12) at that th_1."""
+    """Every row: the same rho0 (grid points exactly, events to 1e-12 m: both locate them
+    to a 1e-13 m bracket), contact state and psi to 1e-10 rad (both are polished to
+    round-off), and lambda equal to Eq. (12) at that th_1."""
     rows, ref = sweeps[m]
     assert rows.shape[0] == ref.shape[0]
-    np.testing.assert_allclose(rows[:, lksm.R_U], ref[:, 0], rtol=0, atol=1e-14)
+    np.testing.assert_allclose(rows[:, lksm.R_U], ref[:, 0], rtol=0, atol=1e-12)
+    grid = rows[:, lksm.R_EVENT] == 0.0
+    np.testing.assert_array_equal(rows[grid, lksm.R_U], ref[grid, 0])
     mask = {0: 0, 1: 1, 2: 3}
     np.testing.assert_array_equal(rows[:, lksm.R_STATE], [mask[int(s)] for s in ref[:, 3]])
     psi = rows[:, lksm.R_Q:lksm.R_Q + 2]

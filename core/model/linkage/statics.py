@@ -35,6 +35,8 @@ from .kinematics import point_curvature, point_rate, solve_in_place, world_point
 @njit(cache=True)
 def joint_angle(lk, wk, J):
     """Angle a_J = W_J q + w0_J of joint J (tree or cut) [rad]."""
+    if J < lk.tj_parent.shape[0]:
+        return wk.q[J]  # a tree joint's angle is its coordinate
     a = lk.w0[J]
     for k in range(lk.W.shape[1]):
         a += lk.W[J, k] * wk.q[k]
@@ -49,6 +51,15 @@ def _add_angle_term(lk, wk, J, force, stiff, want_K):
     """
     n = lk.psi_idx.shape[0]
     da = wk.vec[V_TERM_A]
+    if J < lk.tj_parent.shape[0]:  # a tree joint: W_J picks q_J, so da = E_J, d2a = Q2_J
+        for a in range(n):
+            da[a] = wk.E[J, a]
+            wk.S[a] += force * da[a]
+        if want_K:
+            for a in range(n):
+                for b in range(n):
+                    wk.K[a, b] += stiff * da[a] * da[b] + force * wk.Q2[J, a, b]
+        return
     for a in range(n):
         s = 0.0
         for k in range(lk.W.shape[1]):
