@@ -70,7 +70,7 @@ def world_point(lk, wk, b, px, py):
     return wk.origin[b, 0] + c * px - s * py, wk.origin[b, 1] + s * px + c * py
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def pose(lk, wk):
     """Every body's angle and origin, and every tree joint's position, from ``wk.q``."""
     wk.theta[0] = 0.0
@@ -88,7 +88,7 @@ def pose(lk, wk):
         wk.origin[C, 1] = y - (s * lk.tj_cpt[j, 0] + c * lk.tj_cpt[j, 1])
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def closure_residual(lk, wk):
     """Phi = X_A(p_A) - X_B(p_B) of every cut joint into ``wk.phi`` [m]; returns |Phi|_inf."""
     worst = 0.0
@@ -100,7 +100,7 @@ def closure_residual(lk, wk):
     return worst
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def closure_jacobian(lk, wk):
     """Phi_q = d Phi / d q [m/rad] into ``wk.phi_q``: dX/dq_j = sign_j R90 (X - X_j) on the path."""
     for c in range(lk.cut_a.shape[0]):
@@ -118,7 +118,7 @@ def closure_jacobian(lk, wk):
             wk.phi_q[2 * c, j], wk.phi_q[2 * c + 1, j] = gx, gy
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def _lambda_system(lk, wk, r):
     """Copy Phi_lambda into ``wk.mat[0]`` with room for r right-hand sides; returns the matrix."""
     A = wk.mat[0]
@@ -184,7 +184,7 @@ def assembly_sign(lk, wk):
     return 1.0 if det > 0.0 else (-1.0 if det < 0.0 else 0.0)
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def _body_rates(lk, wk):
     """om, mom, om2, mom2 of every body from E and Q2 (module docstring), down the tree."""
     n = lk.psi_idx.shape[0]
@@ -289,7 +289,7 @@ def configure(lk, wk, psi, mode_sign, second=True):
     return derivatives(lk, wk, second)
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def _predict_lambda(lk, wk, psi):
     """lambda += G (psi - psi_now), G from ``wk.E``: the start of loop closure, within
     O(|d psi|^2) of the solution, so that it usually closes in one Newton iteration.

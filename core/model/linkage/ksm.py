@@ -64,12 +64,12 @@ def _max_abs(v):
     return m
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def _keep(wk, slot):
     wk.q_keep[slot, :] = wk.q
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def _restore(wk, slot):
     wk.q[:] = wk.q_keep[slot]
 
@@ -92,7 +92,7 @@ def residual_at(lk, wk, psi, u, mode):
     return True, _max_abs(wk.S)
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def _newton_step(lk, wk, d):
     """d = -K_M^-1 S; False where K_M is singular."""
     n = d.shape[0]
@@ -237,7 +237,7 @@ def solve_from(lk, wk, psi_from, u_from, u_to, mode, psi_out, have_K):
     return status, total
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def event_value(lk, wk, c):
     """g_c (module docstring) at the configuration ``wk`` holds [m]."""
     if wk.state[c] == 0:
@@ -245,7 +245,7 @@ def event_value(lk, wk, c):
     return -release_value(lk, wk, c)
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def _foot_on_segment(lk, wk, c):
     s = line_depth(lk, wk, c)[1]
     return -1e-12 * lk.scale[0] <= s <= lk.ct_len[c] + 1e-12 * lk.scale[0]

@@ -32,7 +32,7 @@ from .arrays import FRICTIONLESS, PRISMATIC, ROTARY, TORQUE, V_RHS, V_TERM_A, V_
 from .kinematics import point_curvature, point_rate, solve_in_place, world_point
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def joint_angle(lk, wk, J):
     """Angle a_J = W_J q + w0_J of joint J (tree or cut) [rad]."""
     if J < lk.tj_parent.shape[0]:
@@ -43,7 +43,7 @@ def joint_angle(lk, wk, J):
     return a
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def _add_angle_term(lk, wk, J, force, stiff, want_K):
     """S += force * da_J/dpsi; K += stiff * da da^T + force * d2a_J/dpsi2.
 
@@ -75,7 +75,7 @@ def _add_angle_term(lk, wk, J, force, stiff, want_K):
                 wk.K[a, b] += stiff * da[a] * da[b] + force * d2
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def spring_length(lk, wk, s):
     """Length l_s = |X_A - X_B| of point-to-point spring s [m]."""
     ax, ay = world_point(lk, wk, lk.sp_body[s, 0], lk.sp_pt[s, 0, 0], lk.sp_pt[s, 0, 1])
@@ -83,7 +83,7 @@ def spring_length(lk, wk, s):
     return math.hypot(ax - bx, ay - by)
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def spring_rate(lk, wk, s, out):
     """dl_s/dpsi [m/rad] into ``out``; returns l_s [m]. For the prismatic actuator this is H (Eq. 15)."""
     A, B = lk.sp_body[s, 0], lk.sp_body[s, 1]
@@ -99,7 +99,7 @@ def spring_rate(lk, wk, s, out):
     return length
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def _add_spring_term(lk, wk, s, k, free_length, want_K):
     """Energy 1/2 k (l_s - l0)^2 of a point-to-point spring into S and K (Eq. 25 for the actuator)."""
     n = lk.psi_idx.shape[0]
@@ -143,7 +143,7 @@ def contact_axes(lk, wk, c):
     return tx, ty, nx, ny, ox, oy
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def contact_point(lk, wk, c):
     """Where contact c acts on its phalanx, base frame [m]: the frozen material point
     (stick), or the foot of the object point on the contact line (frictionless)."""
@@ -154,7 +154,7 @@ def contact_point(lk, wk, c):
     return world_point(lk, wk, lk.ct_body[c], wk.contact_pt[c, 0], wk.contact_pt[c, 1])
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def line_depth(lk, wk, c):
     """(delta, s): depth delta = n . (X_o - x_c) of the object point behind contact c's
     line (negative while the phalanx has not reached it) and the foot's position s
@@ -164,7 +164,7 @@ def line_depth(lk, wk, c):
     return -(nx * ex + ny * ey), tx * ex + ty * ey
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def contact_force(lk, wk, c):
     """(f_t, f_n) [N]: the object's force on the phalanx at contact c in the phalanx's
     frame (t, n) (Eq. 19); f_n < 0 is compressive. Zero while not established."""
@@ -180,13 +180,13 @@ def contact_force(lk, wk, c):
     return tx * fx + ty * fy, nx * fx + ny * fy
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def release_value(lk, wk, c):
     """-f_n / k_c [m]: positive while established contact c pushes, 0 where it turns tensile."""
     return -contact_force(lk, wk, c)[1] / (lk.ct_k[c] * wk.k_scale[c])
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def _add_stick_term(lk, wk, c, want_K):
     """1/2 k_c |x - x_c|^2: S += k_c J^T (x - x_c) = -J^T f; K += k_c J^T J + k_c (x - x_c) . d2x."""
     n = lk.psi_idx.shape[0]
@@ -207,7 +207,7 @@ def _add_stick_term(lk, wk, c, want_K):
                     wk.K[d, a] += kad
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def _add_frictionless_term(lk, wk, c, want_K):
     """1/2 k_c delta^2 with delta = n . (X_o - x_c): S += k_c delta d delta; K += k_c (dd dd^T + delta d2 delta)."""
     n = lk.psi_idx.shape[0]
@@ -289,7 +289,7 @@ def statics_into(lk, wk, command, want_K):
     return V
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def command_stiffness(lk, wk, out):
     """K*_0 = -dS/du into ``out`` (Eq. 8): k_rho H^T [N] for a prismatic actuator,
     k_a da/dpsi [N*m/rad] for a rotary one, da/dpsi [1] for a torque."""
