@@ -15,7 +15,8 @@ VARY_HELP = (
     "d_1, d_2, phi, th_p0..th_40, x_pc, y_pc, x_qc, y_qc) or its config path (stiffness.k_p, "
     "object.k_c, object.p_c[0]). START and STOP carry units (a bare START takes STOP's unit); "
     "append ':log' for geometric spacing. Repeat for more axes: the first varies slowest and "
-    "the first two are the heatmaps' x and y.")
+    "the first two are the heatmaps' x and y. On a linkage config NAME is the YAML path of a "
+    "number of the mechanism's description, e.g. 'linkage.springs.return_2.stiffness=50:800 N/m:20:log'.")
 
 
 class _Interrupted(click.ClickException):
@@ -61,19 +62,33 @@ def command(config, varies, base, scheduler, serial, workers, chunk_size, figure
           --vary 'k_p=0.01:10 N*mm/rad:100:log' --vary 'k_1=0.1:10 N*mm/rad:100:log'
       finger design-map configs/paper.yaml -m a --vary 'object.k_c=100:1e6 N/m:40:log' --serial
       finger design-map configs/paper.yaml --vary 'c=52:60 mm:9' --scheduler tcp://10.0.0.5:8786
+      finger design-map configs/three-phalanx.yaml -m stick \\
+          --vary 'linkage.springs.return_2.stiffness=50:800 N/m:20:log' \\
+          --vary 'linkage.actuator.stiffness=0.05:1 N*m/rad:20:log'
+
+    On a linkage config (docs/linkage.md) NAME is the YAML path of any number
+    of the mechanism's description ('linkage.' optional): linkage.joints.J.stiffness
+    or .rest, linkage.springs.S.stiffness or .free_length, linkage.actuator.stiffness,
+    linkage.contacts.C.stiffness or .object_point[0|1], linkage.bodies.B.points.P[0|1];
+    each row holds the linkage diagnostics (docs/design_map.md).
     """
     from pathlib import Path
 
     from core import __version__
     from core import design_map as dm
     from core.config import load_config
+    from core.linkage_config import is_linkage_file, load_linkage_config
 
     if serial and scheduler:
         raise click.UsageError("--serial and --scheduler exclude each other")
     folder, overwrite = resolve_output(out, overwrite)
-    cfg = load_config(config)
+    if is_linkage_file(config):  # NAME is a path of the description (core.linkage_design_map)
+        from core import linkage_design_map as grid
+        cfg = load_linkage_config(config)
+    else:
+        grid, cfg = dm, load_config(config)
     try:
-        spec = dm.grid_spec(cfg, base, varies, chunk_size or 0)
+        spec = grid.grid_spec(cfg, base, varies, chunk_size or 0)
     except dm.GridSpecError as exc:
         raise click.UsageError(str(exc)) from None
     todo = spec.n_chunks - len(dm.done_chunks(Path(folder) / dm.SUBDIR, spec))
@@ -95,7 +110,7 @@ def command(config, varies, base, scheduler, serial, workers, chunk_size, figure
     study = dm.manifest_study(spec, run, config=str(config), config_sha256=cfg.sha256,
                               vary=list(varies), version=__version__)
     dm.write_manifest(folder, spec, study)
-    if figure and run.complete:
+    if figure and run.complete and grid is dm:  # the heatmaps of the paper's finger
         _write_figure(folder, study)
     say(_summary(run, study))
     if run.failed_chunks:

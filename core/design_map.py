@@ -164,12 +164,13 @@ class Axis:
         return [self.name, list(self.quantity.fields), self.start, self.stop, self.n, self.spacing]
 
 
-def parse_vary(text: str) -> Axis:
+def parse_vary(text: str, lookup: Callable[[str], Quantity] | None = None) -> Axis:
     """Parse ``NAME=START:STOP:N`` (optionally ``:log``) into an Axis.
 
     START and STOP carry units (``k_p=0.1 N*mm/rad:10 N*mm/rad:50``); a bare
     START takes STOP's unit (``k_1=0:5 N*mm/rad:11``). The values must respect
-    the bound the config imposes on the quantity. Raises GridSpecError.
+    the bound the config imposes on the quantity. ``lookup`` finds the quantity
+    NAME names (default: ``quantity``). Raises GridSpecError.
     """
     spec = str(text)
     if "=" not in spec:
@@ -177,7 +178,7 @@ def parse_vary(text: str) -> Axis:
                             "(e.g. k_p=0.1 N*mm/rad:10 N*mm/rad:50)")
     name, _, ranges = spec.partition("=")
     try:
-        q = quantity(name)
+        q = (lookup or quantity)(name)
     except GridSpecError as exc:
         raise GridSpecError(f"--vary {spec!r}: {exc}") from None
     parts = [s.strip() for s in ranges.split(":")]
@@ -420,15 +421,17 @@ def _sources(module: Path, root: Path) -> set[Path]:
     return seen
 
 
-def _metrics_source() -> str:
-    """Identifies the code that computes a row: core/diagnostics.py and the
-    model files it imports. A map computed by other code is another map."""
+def _metrics_source(module: str = "diagnostics.py",
+                    label: str = "core.diagnostics.diagnose_design") -> str:
+    """Identifies the code that computes a row: core/diagnostics.py (or ``module``
+    of core) and the model files it imports. A map computed by other code is
+    another map."""
     root = Path(__file__).resolve().parent
     digest = hashlib.sha256()
-    for source in sorted(_sources(root / "diagnostics.py", root)):
+    for source in sorted(_sources(root / module, root)):
         digest.update(source.relative_to(root).as_posix().encode())
         digest.update(source.read_bytes())
-    return f"core.diagnostics.diagnose_design/{digest.hexdigest()[:16]}"
+    return f"{label}/{digest.hexdigest()[:16]}"
 
 
 METRICS_SOURCE = _metrics_source()
@@ -453,12 +456,15 @@ def design_metrics(p: np.ndarray, rho0s: np.ndarray) -> dict:
 _WARMUP_SECONDS: float | None = None
 
 
-def warm_up() -> float:
+def warm_up(spec=None) -> float:
     """Load (or compile) the numba kernels in this process once: seconds spent.
 
     Runs one short KSM sweep and one metric extraction so that every compiled
-    function a chunk uses is in memory before the first chunk is timed."""
+    function a chunk uses is in memory before the first chunk is timed. A spec
+    that is not a GridSpec (core.linkage_design_map) warms its own kernels."""
     global _WARMUP_SECONDS
+    if spec is not None and not isinstance(spec, GridSpec):
+        return spec.warm_up()
     if _WARMUP_SECONDS is None:
         from core.model.design import paper_design
         t0 = time.perf_counter()
@@ -470,7 +476,10 @@ def warm_up() -> float:
 def run_chunk(spec: GridSpec, index: int) -> dict:
     """The rows of chunk ``index``: column name -> list of values, plus
     ``"_seconds"`` (compute time, provenance only). Never raises for a design:
-    a design that fails is a row whose ``failure`` names the reason."""
+    a design that fails is a row whose ``failure`` names the reason. A spec
+    that is not a GridSpec (core.linkage_design_map) computes its own rows."""
+    if not isinstance(spec, GridSpec):
+        return spec.run_chunk(index)
     t0 = time.perf_counter()
     designs = spec.chunk_range(index)
     rho0s = spec.rho0s()
@@ -485,6 +494,8 @@ def run_chunk(spec: GridSpec, index: int) -> dict:
 # --- part files ------------------------------------------------------------------
 def column_units(spec: GridSpec) -> dict[str, str]:
     """Every column of the map -> its unit."""
+    if not isinstance(spec, GridSpec):  # core.linkage_design_map: its own columns
+        return spec.column_units()
     units = {"design": "1"}
     units.update({a.name: a.quantity.dimension.si for a in spec.axes})
     units.update({name: unit for name, (unit, _, _) in METRIC_COLUMNS.items()})
@@ -501,6 +512,8 @@ def column_descriptions(spec: GridSpec) -> dict[str, str]:
 
 
 def _schema(spec: GridSpec) -> pa.Schema:
+    if not isinstance(spec, GridSpec):  # core.linkage_design_map: its own columns
+        return spec.schema()
     units, about = column_units(spec), column_descriptions(spec)
     types = {"design": pa.int64(), **{a.name: pa.float64() for a in spec.axes}}
     types.update({name: getattr(pa, kind)() for name, (_, kind, _) in METRIC_COLUMNS.items()})
@@ -668,7 +681,7 @@ def _finish_chunk(spec, directory, index, columns, run, progress, total):
 
 def _run_serial(spec, directory, pending, run, progress):
     run.engine, run.workers = "serial", 1
-    run.warmup_seconds = {"local": warm_up()}
+    run.warmup_seconds = {"local": warm_up(spec)}
     t0 = time.perf_counter()
     for index in pending:
         _finish_chunk(spec, directory, index, run_chunk(spec, index), run, progress, len(pending))
@@ -679,11 +692,11 @@ def _run_dask(spec, directory, pending, run, progress, scheduler, n_workers):
     from distributed import as_completed
 
     t0 = time.perf_counter()
-    client, cluster = _connect(scheduler, n_workers)
+    client, cluster = _connect(scheduler, n_workers, spec)
     try:
         run.engine = scheduler or "LocalCluster"
         run.workers = len(client.scheduler_info()["workers"])
-        run.warmup_seconds = _warm_workers(client)
+        run.warmup_seconds = _warm_workers(client, spec)
         run.startup_seconds = time.perf_counter() - t0
         t1 = time.perf_counter()
         digest = run.spec_hash[:12]
@@ -711,17 +724,17 @@ def _describe(exc) -> str:
     return f"{type(exc).__name__}: {exc}" if exc is not None else "task did not finish"
 
 
-def _connect(scheduler: str | None, n_workers: int | None):
+def _connect(scheduler: str | None, n_workers: int | None, spec=None):
     """A Dask client: to ``scheduler``, or to a new LocalCluster (returned too)."""
     from distributed import Client
 
     if scheduler:
         return Client(scheduler, timeout="20s"), None
-    cluster = local_cluster(n_workers)
+    cluster = local_cluster(n_workers, spec)
     return Client(cluster), cluster
 
 
-def local_cluster(n_workers: int | None = None):
+def local_cluster(n_workers: int | None = None, spec=None):
     """A ``distributed.LocalCluster`` of ``n_workers`` (default: one per core)
     single-threaded worker processes, sharing this process' numba cache.
 
@@ -731,7 +744,7 @@ def local_cluster(n_workers: int | None = None):
     import dask
     from distributed import LocalCluster
 
-    warm_up()
+    warm_up(spec)
     env = {k: os.environ[k] for k in ("NUMBA_CACHE_DIR",) if k in os.environ}
     # The workers' statistical profiler samples every thread's stack every 10
     # ms; the kernels hold the GIL, so each sample stalls the task (measured:
@@ -745,21 +758,22 @@ class WarmUp:
     """Dask worker plugin: ``warm_up`` once per worker when it joins (not per task)."""
 
     name = "finger-design-map-warm-up"
+    spec = None  # the map's spec: what to warm (warm_up)
 
     def setup(self, worker):
-        warm_up()
+        warm_up(self.spec)
 
     def teardown(self, worker):
         pass
 
 
-def _warm_workers(client) -> dict[str, float]:
+def _warm_workers(client, spec=None) -> dict[str, float]:
     """Register the warm-up plugin and return each worker's warm-up time [s]."""
     from distributed.diagnostics.plugin import WorkerPlugin
 
-    plugin = type("FingerWarmUp", (WarmUp, WorkerPlugin), {})()
+    plugin = type("FingerWarmUp", (WarmUp, WorkerPlugin), {"spec": spec})()
     client.register_plugin(plugin, name=WarmUp.name)
-    return client.run(warm_up)
+    return client.run(warm_up, spec)
 
 
 # --- reading a map ---------------------------------------------------------------
@@ -786,15 +800,20 @@ def load_design_map(out_dir: str | os.PathLike):
 # --- manifest --------------------------------------------------------------------
 def manifest_study(spec: GridSpec, run: MapRun, **provenance) -> dict:
     """The manifest's record of a map run: the grid, the engine and the
-    measured timings [s] (provenance; the rows never depend on them)."""
+    measured timings [s] (provenance; the rows never depend on them). A spec
+    that is not a GridSpec (core.linkage_design_map) records its own grid."""
+    if not isinstance(spec, GridSpec):
+        grid = spec.manifest_grid()
+    else:
+        grid = {
+            "axes": [{"name": a.name, "sets": list(a.quantity.fields),
+                      "unit": a.quantity.dimension.si, "start": a.start, "stop": a.stop,
+                      "n": a.n, "spacing": a.spacing} for a in spec.axes],
+            "rho0": {"start": spec.rho0_start, "stop": spec.rho0_stop,
+                     "points": spec.rho0_points, "unit": "m"}}
     return {
         "study": "design-map", **provenance,
-        "mechanism": spec.mechanism, "spec_hash": run.spec_hash,
-        "axes": [{"name": a.name, "sets": list(a.quantity.fields), "unit": a.quantity.dimension.si,
-                  "start": a.start, "stop": a.stop, "n": a.n, "spacing": a.spacing}
-                 for a in spec.axes],
-        "rho0": {"start": spec.rho0_start, "stop": spec.rho0_stop, "points": spec.rho0_points,
-                 "unit": "m"},
+        "mechanism": spec.mechanism, "spec_hash": run.spec_hash, **grid,
         "designs": spec.n_designs, "chunk_size": spec.chunk_size, "chunks": spec.n_chunks,
         "chunks_computed": len(run.computed), "chunks_reused": len(run.reused),
         "chunks_failed": {str(k): v for k, v in sorted(run.failed_chunks.items())},

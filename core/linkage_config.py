@@ -557,27 +557,14 @@ class _Builder:
 
     def _checked(self, lk, body_names, tree, cuts):
         """Close the loops at the rest angles, check every DOF is held, and name everything."""
-        from core.model.linkage import kinematics, statics
-
-        wk = la.new_work(lk)
-        wk.q[:] = lk.q_rest
-        kinematics.pose(lk, wk)
-        gap = kinematics.closure_residual(lk, wk) if len(cuts) else 0.0
-        psi_rest = lk.q_rest[lk.psi_idx].copy()
-        if not kinematics.configure(lk, wk, psi_rest, 0.0):
-            self.r.fail("linkage.joints", f"the loops do not close at the rest angles of the "
-                                          f"coordinates (gap {gap * 1e3:.3g} mm at the stated rest angles)",
-                        [tree[j] for j in lk.psi_idx])
-        mode = kinematics.assembly_sign(lk, wk)
-        kinematics.configure(lk, wk, psi_rest, mode)
-        lk = self._cut_branches(lk, wk)
-        kinematics.configure(lk, wk, psi_rest, mode)
-        statics.statics_into(lk, wk, self._unloaded_command(lk, wk), True)
-        K = 0.5 * (wk.K + wk.K.T)
-        eig, vec = np.linalg.eigh(K)
-        if not (eig[0] > 1e-9 * max(abs(eig[-1]), 1e-300)):
-            free = vec[:, 0]
-            worst = [tree[lk.psi_idx[i]] for i in np.argsort(-np.abs(free))[:2]]
+        try:
+            lk, q_closed, mode, gap = close_at_rest(lk)
+        except RestClosureError as exc:
+            if exc.free is None:
+                self.r.fail("linkage.joints", f"the loops do not close at the rest angles of the "
+                                              f"coordinates (gap {exc.gap * 1e3:.3g} mm at the stated rest angles)",
+                            [tree[j] for j in lk.psi_idx])
+            worst = [tree[lk.psi_idx[i]] for i in exc.free]
             self.r.fail("linkage.joints", "the actuator and springs leave a degree of freedom "
                                           f"undetermined (no stiffness along {', '.join(worst)}): "
                                           "give a joint a stiffness or add a spring", list(self.joints))
@@ -586,29 +573,73 @@ class _Builder:
             coordinates=tuple(tree[j] for j in lk.psi_idx), bodies=tuple(body_names),
             phalanges=tuple(self.phalanges), contacts=tuple(self.contacts),
             springs=self.names_partial["springs"], actuator=self.actuator["kind"])
-        return CompiledLinkage(self.name, self.description, lk, names, psi_rest, wk.q.copy(), mode,
-                               gap, self.values, self.bodies)
+        return CompiledLinkage(self.name, self.description, lk, names, lk.q_rest[lk.psi_idx].copy(),
+                               q_closed, mode, gap, self.values, self.bodies)
 
-    def _cut_branches(self, lk, wk):
-        """Shift each cut joint's angle by 2 pi k to the turn nearest its rest angle."""
-        from core.model.linkage import statics
 
-        m = lk.tj_parent.shape[0]
-        w0 = lk.w0.copy()
-        for J in range(m, lk.W.shape[0]):
-            a = statics.joint_angle(lk, wk, J)
-            w0[J] += 2 * math.pi * round((lk.rest_joint[J] - a) / (2 * math.pi))
-        return lk._replace(w0=w0)
+# --- the rest configuration of compiled arrays ----------------------------------
+# Also used on patched arrays (core.linkage_design_map's fast path), so it reads
+# nothing but the Linkage.
+class RestClosureError(ValueError):
+    """The loops do not close at the rest angles (``free`` None; ``gap`` [m] of the stated
+    rest angles), or a degree of freedom is held by no stiffness (``free``: the two psi
+    indices along which the softest direction points most)."""
 
-    def _unloaded_command(self, lk, wk):
-        from core.model.linkage import statics
+    def __init__(self, gap: float, free=None):
+        super().__init__("the loops do not close at the rest angles" if free is None
+                         else "a degree of freedom is held by no stiffness")
+        self.gap, self.free = gap, free
 
-        kind = self.actuator["kind"]
-        if kind == "prismatic":
-            return statics.spring_length(lk, wk, int(lk.act_index[0]))
-        if kind == "rotary":
-            return statics.joint_angle(lk, wk, int(lk.act_index[0]))
-        return 0.0
+
+def close_at_rest(lk: la.Linkage) -> tuple[la.Linkage, np.ndarray, float, float]:
+    """Close the loops of ``lk`` at its rest angles (``q_rest``, psi held) and check that
+    the actuator and springs hold every degree of freedom there. Returns (``lk`` with
+    each cut joint's angle offset ``w0`` on the turn nearest its rest angle, the closed
+    configuration q [rad], the assembly mode (sign of det Phi_lambda), the loop-closure
+    gap of the stated rest angles [m]). Raises RestClosureError."""
+    from core.model.linkage import kinematics, statics
+
+    wk = la.new_work(lk)
+    wk.q[:] = lk.q_rest
+    kinematics.pose(lk, wk)
+    gap = kinematics.closure_residual(lk, wk) if lk.cut_a.shape[0] else 0.0
+    psi_rest = lk.q_rest[lk.psi_idx].copy()
+    if not kinematics.configure(lk, wk, psi_rest, 0.0):
+        raise RestClosureError(gap)
+    mode = kinematics.assembly_sign(lk, wk)
+    kinematics.configure(lk, wk, psi_rest, mode)
+    lk = _cut_branches(lk, wk)
+    kinematics.configure(lk, wk, psi_rest, mode)
+    statics.statics_into(lk, wk, _unloaded_command(lk, wk), True)
+    K = 0.5 * (wk.K + wk.K.T)
+    eig, vec = np.linalg.eigh(K)
+    if not (eig[0] > 1e-9 * max(abs(eig[-1]), 1e-300)):
+        raise RestClosureError(gap, [int(i) for i in np.argsort(-np.abs(vec[:, 0]))[:2]])
+    return lk, wk.q.copy(), mode, gap
+
+
+def _cut_branches(lk, wk):
+    """Shift each cut joint's angle by 2 pi k to the turn nearest its rest angle."""
+    from core.model.linkage import statics
+
+    m = lk.tj_parent.shape[0]
+    w0 = lk.w0.copy()
+    for J in range(m, lk.W.shape[0]):
+        a = statics.joint_angle(lk, wk, J)
+        w0[J] += 2 * math.pi * round((lk.rest_joint[J] - a) / (2 * math.pi))
+    return lk._replace(w0=w0)
+
+
+def _unloaded_command(lk, wk):
+    """The command at which the actuator is unloaded at the configuration ``wk`` holds."""
+    from core.model.linkage import statics
+
+    kind = int(lk.act_kind[0])
+    if kind == la.PRISMATIC:
+        return statics.spring_length(lk, wk, int(lk.act_index[0]))
+    if kind == la.ROTARY:
+        return statics.joint_angle(lk, wk, int(lk.act_index[0]))
+    return 0.0
 
 
 def is_linkage_file(path) -> bool:
