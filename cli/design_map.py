@@ -110,7 +110,7 @@ def command(config, varies, base, scheduler, serial, workers, chunk_size, figure
     study = dm.manifest_study(spec, run, config=str(config), config_sha256=cfg.sha256,
                               vary=list(varies), version=__version__)
     dm.write_manifest(folder, spec, study)
-    if figure and run.complete and grid is dm:  # the heatmaps of the paper's finger
+    if figure and run.complete:
         _write_figure(folder, study)
     say(_summary(run, study))
     if run.failed_chunks:
@@ -124,6 +124,8 @@ def _write_figure(folder, study: dict) -> None:
     from core.output import OutputSession
     from core.report import design_map_figures as figs
 
+    if study.get("linkage"):
+        from core.report import linkage_design_map_figures as figs
     name = "design_map.png"
     with OutputSession(folder, overwrite=True, study=study) as session:
         session.claim([name])

@@ -72,6 +72,13 @@ def test_rows_reopen_with_units_and_the_grid(spec, serial_map):
     assert frame["failure"].isna().all()
 
 
+def test_heatmaps_of_two_axes(serial_map, tmp_path):
+    from core.report import linkage_design_map_figures as figs
+
+    path = figs.save_design_map_figure(serial_map[0], tmp_path / "map.png")
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
 def test_base_design_reproduces_run_ksm_diagnostics(cfg, serial_map):
     frame = serial_map[2][0]
     row = frame.iloc[BASE_DESIGN]
@@ -123,6 +130,7 @@ def test_cli_map_and_bad_path_exit_2(tmp_path):
     assert result.exit_code == 0, result.output
     frame = ldm.load_design_map(tmp_path / "ok")[0]
     assert len(frame) == 2 and "linkage.contacts.c_1.stiffness" in frame
+    assert (tmp_path / "ok" / "design_map.png").stat().st_size > 0  # the strip of one axis
     result = invoke(THREE, "--vary", "linkage.springs.return_9.stiffness=50:800 N/m:3",
                     "--serial", "-o", tmp_path / "bad")
     assert result.exit_code == 2
