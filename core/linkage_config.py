@@ -597,7 +597,16 @@ def close_at_rest(lk: la.Linkage) -> tuple[la.Linkage, np.ndarray, float, float]
     each cut joint's angle offset ``w0`` on the turn nearest its rest angle, the closed
     configuration q [rad], the assembly mode (sign of det Phi_lambda), the loop-closure
     gap of the stated rest angles [m]). Raises RestClosureError."""
-    from core.model.linkage import kinematics, statics
+    lk, wk, mode, gap = rest_pose(lk)
+    check_held(lk, wk, gap)
+    return lk, wk.q.copy(), mode, gap
+
+
+def rest_pose(lk: la.Linkage):
+    """The kinematic half of ``close_at_rest``: (``lk`` with its branch offsets, a Work
+    posed at the closed rest configuration, the assembly mode, the gap [m]). Depends on
+    the geometry and rest angles only, not on any stiffness. Raises RestClosureError."""
+    from core.model.linkage import kinematics
 
     wk = la.new_work(lk)
     wk.q[:] = lk.q_rest
@@ -610,12 +619,20 @@ def close_at_rest(lk: la.Linkage) -> tuple[la.Linkage, np.ndarray, float, float]
     kinematics.configure(lk, wk, psi_rest, mode)
     lk = _cut_branches(lk, wk)
     kinematics.configure(lk, wk, psi_rest, mode)
+    return lk, wk, mode, gap
+
+
+def check_held(lk: la.Linkage, wk, gap: float = 0.0) -> None:
+    """The static half of ``close_at_rest``: raise RestClosureError unless the actuator and
+    springs hold every degree of freedom at the configuration ``wk`` is posed at (``wk``'s
+    statics arrays are overwritten)."""
+    from core.model.linkage import statics
+
     statics.statics_into(lk, wk, _unloaded_command(lk, wk), True)
     K = 0.5 * (wk.K + wk.K.T)
     eig, vec = np.linalg.eigh(K)
     if not (eig[0] > 1e-9 * max(abs(eig[-1]), 1e-300)):
         raise RestClosureError(gap, [int(i) for i in np.argsort(-np.abs(vec[:, 0]))[:2]])
-    return lk, wk.q.copy(), mode, gap
 
 
 def _cut_branches(lk, wk):

@@ -49,7 +49,8 @@ from core import design_map as dm
 from core.config import ANGLE, LENGTH, LINEAR_STIFFNESS, TORSIONAL_STIFFNESS, ConfigError, Dimension
 from core.design_map import GridSpecError, NON_NEGATIVE, POSITIVE
 from core.linkage_config import (
-    CommandSweep, CompiledLinkage, LinkageStudyConfig, RestClosureError, _Reader, close_at_rest,
+    CommandSweep, CompiledLinkage, LinkageStudyConfig, RestClosureError, _Reader, check_held,
+    close_at_rest, rest_pose,
 )
 from core.linkage_study import LinkageRun, diagnose, format_command
 
@@ -298,6 +299,8 @@ def grid_spec(cfg: LinkageStudyConfig, mechanism: str | None, varies: Sequence[s
 
 # --- one design -------------------------------------------------------------------
 _BASE: dict[str, CompiledLinkage] = {}  # spec hash -> the base compiled once per process
+_BASE_POSE: dict[str, tuple] = {}  # spec hash -> the base's Work posed at rest (rest_pose)
+_KINEMATIC = ("rest_joint", "q_rest")  # the patched arrays the rest pose depends on
 
 
 def compile_values(spec: LinkageGridSpec, values: dict) -> CompiledLinkage:
@@ -337,9 +340,20 @@ def patched(spec: LinkageGridSpec, base: CompiledLinkage, design: dict[str, floa
                 value = _torque_scale(lk, design[a.name])
             target[index] = value
     lk = lk._replace(**arrays)
-    lk, q_closed, mode, gap = close_at_rest(lk)
-    return replace(base, linkage=lk, psi_rest=lk.q_rest[lk.psi_idx].copy(), q_closed=q_closed,
-                   mode_sign=mode, rest_gap=gap)
+    if any(name in arrays for name in _KINEMATIC):
+        lk, q_closed, mode, gap = close_at_rest(lk)
+        return replace(base, linkage=lk, psi_rest=lk.q_rest[lk.psi_idx].copy(), q_closed=q_closed,
+                       mode_sign=mode, rest_gap=gap)
+    # Stiffnesses, free lengths and object points leave the rest pose (q_closed, the
+    # assembly mode, w0) the base's: only the check that every DOF is held is redone,
+    # at the base's posed Work (the same arrays close_at_rest would pose again).
+    digest = spec.spec_hash()
+    if digest not in _BASE_POSE:
+        _BASE_POSE.clear()
+        _BASE_POSE[digest] = rest_pose(base.linkage)[1]
+    wk = type(_BASE_POSE[digest])(*(a.copy() for a in _BASE_POSE[digest]))
+    check_held(lk, wk, base.rest_gap)
+    return replace(base, linkage=lk)
 
 
 def _torque_scale(lk, k: float) -> float:

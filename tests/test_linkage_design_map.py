@@ -99,8 +99,13 @@ def test_fast_path_equals_recompiling(cfg, spec):
     axes = ("joints.theta_2.rest=-0.2:0.2 rad:3", "contacts.c_2.object_point[1]=40:55 mm:2",
             "springs.return_3.free_length=14:18 mm:2", "joints.B_1.rest=-0.1:0.1 rad:2")
     mixed = ldm.grid_spec(cfg, "stick", axes)
-    assert mixed.fast
-    for s in (spec, mixed):
+    # Without a rest angle the base's rest pose is kept; free length 10 mm fails the check
+    # that every DOF is held (a failure row from both paths).
+    static = ldm.grid_spec(cfg, "stick", ("springs.return_3.free_length=10:18 mm:3",
+                                          "contacts.c_2.object_point[1]=40:55 mm:2",
+                                          "joints.theta_3.stiffness=0:0.05 N*m/rad:2"))
+    assert mixed.fast and static.fast
+    for s in (spec, mixed, static):
         for k in range(s.n_designs):
             design = {name: float(v[0]) for name, v in s.varied([k]).items()}
             assert ldm.design_row(s, design, fast=True) == ldm.design_row(s, design, fast=False)
