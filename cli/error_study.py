@@ -5,7 +5,8 @@ from __future__ import annotations
 import click
 
 from cli.options import (
-    LENGTHS, config_argument, format_files, mechanism_option, output_options, progress_bar,
+    paper_steps,
+    STEPS, config_argument, format_files, mechanism_option, output_options, progress_bar,
     resolve_output, say,
 )
 from cli.sweep import VariantChoice
@@ -34,8 +35,9 @@ class VariantList(click.ParamType):
 @click.command("error-study")
 @config_argument(required=False)
 @mechanism_option(multiple=False, help_text="Mechanism of the config (default: a, else the first).")
-@click.option("--steps", type=LENGTHS, default=None, metavar="LENGTH[,...]",
-              help="QSM increments of rho0, comma-separated, with units "
+@click.option("--steps", type=STEPS, default=None, metavar="STEP[,...]",
+              help="QSM increments of rho0 (of a linkage config: of its command, e.g. 1deg), "
+                   "comma-separated, with units "
                    "(default: the config's qsm.steps; the paper's are 0.2mm,20um,2um,0.2um). "
                    "A bare number is in mm.")
 @click.option("--variants", type=VariantList(), default=None,
@@ -78,6 +80,7 @@ def command(config, mechanism, steps, variants, variant_runs, out, overwrite):
         if variants:
             raise click.UsageError("--variants: a linkage config runs the paper's QSM only")
         return linkage.error_study(config, mechanism, steps, out, overwrite)
+    paper_steps(steps)
     folder, overwrite = resolve_output(out, overwrite)
     cfg = load_config(config if config is not None else default_config_path())
     total = error_study_ticks(cfg, mechanism, steps, variants, variant_runs)

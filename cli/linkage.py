@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import click
 
-from cli.options import format_files, progress_bar, resolve_output, say
+from cli.options import format_files, linkage_steps, progress_bar, resolve_output, say
 
 
 def sweep(config, mechanisms, model, steps, variant, switching, out, overwrite):
@@ -19,6 +19,7 @@ def sweep(config, mechanisms, model, steps, variant, switching, out, overwrite):
         raise click.UsageError("--variant: a linkage config runs the paper's QSM only")
     folder, overwrite = resolve_output(out, overwrite)
     cfg = load_linkage_config(config)
+    steps = linkage_steps(steps, cfg)
     exact = switching != "paper"
     total = 2 * len(planned_runs(cfg, mechanisms, model, steps, exact))
     with progress_bar(total, "sweep") as tick:
@@ -48,6 +49,7 @@ def error_study(config, mechanism, steps, out, overwrite):
 
     folder, overwrite = resolve_output(out, overwrite)
     cfg = load_linkage_config(config)
+    steps = linkage_steps(steps, cfg)
     with progress_bar(len(steps or cfg.qsm_steps), "error-study") as tick:
         entries, cols = run(cfg, folder, mechanism=mechanism, steps=steps, overwrite=overwrite,
                             progress=tick)

@@ -83,8 +83,77 @@ class QuantityList(Quantity):
         return [Quantity.convert(self, item, param, ctx) for item in items]
 
 
+class CommandStep(float):
+    """A QSM step that is not a length: an angle [rad] or a torque [N*m], the step of a
+    linkage whose actuator is commanded by an angle or a torque (``dimension`` says which)."""
+
+    dimension: str
+
+    def __new__(cls, value: float, dimension: str):
+        step = super().__new__(cls, value)
+        step.dimension = dimension
+        return step
+
+
+class StepList(QuantityList):
+    """Comma-separated QSM steps: lengths (a bare number is in mm), or, with their units,
+    angles (``1deg``) and torques (``0.01 N*m``) for a linkage commanded by an angle or a
+    torque (returned as ``CommandStep``)."""
+
+    def __init__(self):
+        super().__init__("length", "mm")
+
+    def get_metavar(self, param, ctx=None) -> str:
+        return "STEP[,...]"
+
+    def convert(self, value, param, ctx):
+        if isinstance(value, (list, tuple)):
+            return list(value)
+        items = [item.strip() for item in str(value).split(",") if item.strip()]
+        if not items:
+            self.fail(f"{value!r}: expected one or more comma-separated steps", param, ctx)
+        return [self._step(item, param, ctx) for item in items]
+
+    def _step(self, item, param, ctx):
+        from core.config import ANGLE, QuantityError, parse_quantity
+        from core.linkage_config import TORQUE
+
+        try:
+            return parse_quantity(item, "length", "mm")
+        except QuantityError as exc:
+            for dim in (ANGLE, TORQUE):
+                try:
+                    return CommandStep(parse_quantity(item, dim), dim.name)
+                except QuantityError:
+                    pass
+            self.fail(f"{item!r}: {exc}", param, ctx)
+
+
 LENGTH = Quantity("length", "mm")
 LENGTHS = QuantityList("length", "mm")
+STEPS = StepList()
+
+
+def paper_steps(steps):
+    """``steps`` for the paper's finger: lengths only (a ``click.UsageError`` otherwise)."""
+    for s in steps or ():
+        if isinstance(s, CommandStep):
+            raise click.UsageError(f"a QSM step of this config is a length (e.g. 20um), not "
+                                   f"{'an' if s.dimension[0] in 'aeiou' else 'a'} {s.dimension}")
+    return steps
+
+
+def linkage_steps(steps, config):
+    """``steps`` for a linkage config: each of the dimension of its command."""
+    from core.linkage_study import command_unit
+
+    want = {"rho0": "length", "angle0": "angle", "torque": "torque"}[config.command]
+    for s in steps or ():
+        got = s.dimension if isinstance(s, CommandStep) else "length"
+        if got != want:
+            raise click.UsageError(f"a QSM step of {config.path} is {'an' if want[0] in 'aeiou' else 'a'} "
+                                   f"{want} ({config.command} in {command_unit(config)}), not {'an' if got[0] in 'aeiou' else 'a'} {got}")
+    return [float(s) for s in steps] if steps else steps
 
 
 # --- shared options ----------------------------------------------------------

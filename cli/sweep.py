@@ -4,7 +4,8 @@ from __future__ import annotations
 import click
 
 from cli.options import (
-    LENGTHS, config_argument, format_files, mechanism_option, output_options, progress_bar,
+    paper_steps,
+    STEPS, config_argument, format_files, mechanism_option, output_options, progress_bar,
     resolve_output, say,
 )
 
@@ -49,9 +50,10 @@ class VariantChoice(click.Choice):
               help="ksm: exact equilibrium at each rho0 of the config's sweep (Sect. 3.3.2). "
                    "qsm: the paper's quasi-static steps (Sect. 3.3.3), each run with the exact "
                    "KSM at its points as reference.")
-@click.option("--step", "steps", type=LENGTHS, multiple=True, metavar="LENGTH[,...]",
-              help="QSM increment of rho0, with units (20um, 0.02 mm; bare number = mm). "
-                   "Repeat or separate by commas for several runs. Default: the config's "
+@click.option("--step", "steps", type=STEPS, multiple=True, metavar="STEP[,...]",
+              help="QSM increment of rho0, with units (20um, 0.02 mm; bare number = mm); of a "
+                   "linkage config, of its command (1deg for a rotary motor, 0.01 N*m for a "
+                   "torque). Repeat or separate by commas for several runs. Default: the config's "
                    "qsm.steps. Only with --model qsm.")
 @click.option("--variant", type=VariantChoice(), default=None,
               help="QSM algorithm (default: the config's qsm.variant, itself paper): paper = "
@@ -95,6 +97,7 @@ def command(config, mechanisms, model, steps, variant, switching, out, overwrite
     if is_linkage_file(config):
         from cli import linkage
         return linkage.sweep(config, mechanisms, model, steps, variant, switching, out, overwrite)
+    paper_steps(steps)
     folder, overwrite = resolve_output(out, overwrite)
     cfg = load_config(config)
     exact = switching != "paper"

@@ -163,3 +163,20 @@ def test_sweep_leaving_the_workspace_is_exit_3(tmp_path):
     assert result.exit_code == 3, result.output
     assert "mechanism a" in result.output and "rho0 = " in result.output
     assert not (tmp_path / "o").exists()
+
+
+def test_qsm_steps_take_the_command_dimension(tmp_path):
+    """A rotary-motor linkage takes its QSM steps as angles; a length is refused (exit 2), and
+    an angle step is refused for the paper's finger."""
+    path = variant(tmp_path, THREE, points=11)
+    ok = run("-q", "sweep", path, "-m", "stick", "--model", "qsm", "--step", "2deg", "-o", tmp_path / "o")
+    assert ok.exit_code == 0, ok.output
+    df = pd.read_parquet(tmp_path / "o" / "qsm_stick_2deg.parquet")
+    np.testing.assert_allclose(np.diff(df["angle0"]), np.radians(2.0), rtol=1e-12)
+    assert {"ksm_phalanx_phalanx_1", "err_phalanx_phalanx_1"} <= set(df.columns)
+    bad = CliRunner().invoke(main, ["sweep", str(path), "--model", "qsm", "--step", "2mm",
+                                    "-o", str(tmp_path / "p")])
+    assert bad.exit_code == 2 and "is an angle (angle0 in rad), not a length" in bad.output
+    paper = CliRunner().invoke(main, ["sweep", str(CONFIGS / "paper.yaml"), "--model", "qsm",
+                                      "--step", "2deg", "-o", str(tmp_path / "q")])
+    assert paper.exit_code == 2 and "is a length (e.g. 20um), not an angle" in paper.output
