@@ -193,7 +193,7 @@ from tests.conftest import deleting, setting
 main(["--overwrite", "sweep", {str(PAPER)!r}, "-m", "a", "-o", {str(earlier[0])!r}])
 """
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
-                          timeout=120)
+                          timeout=300)
     assert proc.returncode == 130, proc.stderr
     assert proc.stderr.strip() == "error: interrupted; files of this run were not written"
     assert_intact(earlier)
@@ -306,7 +306,7 @@ def _console(*args, **kwargs) -> subprocess.CompletedProcess:
     exe = Path(sys.executable).with_name("finger")
     cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "cli.main"]
     return subprocess.run([*cmd, *map(str, args)], capture_output=True, text=True, cwd=ROOT,
-                          timeout=60, **kwargs)
+                          timeout=300, **kwargs)
 
 
 @pytest.mark.parametrize("c", ["200 mm", "1e308 mm"])

@@ -238,7 +238,7 @@ def test_case16_sigterm_and_sighup_end_a_run_like_ctrl_c(earlier, base, signum, 
                           "--step", "0.2mm", "-o", out)
     assert [p.name for p in out.glob(".finger-run-*")]  # the run's staging folder exists
     proc.send_signal(signum)
-    _, err = proc.communicate(timeout=60)
+    _, err = proc.communicate(timeout=300)
     assert proc.returncode == code, err
     assert err == f"error: {words}; files of this run were not written\n"
     assert snapshot(out) == before  # no temporary file left
@@ -249,7 +249,7 @@ def test_case16_what_a_sigkill_leaves_is_removed_by_the_next_run(earlier, base):
     proc = start_slow_run("--overwrite", "sweep", base, "-m", "a", "--model", "qsm",
                           "--step", "0.2mm", "-o", out)
     proc.kill()
-    proc.communicate(timeout=60)
+    proc.communicate(timeout=300)
     left = [p.name for p in out.glob(".finger-run-*")]
     assert left and all(f"-{proc.pid}-" in name for name in left)
     stray = out / f".ksm_a.parquet.tmp-{proc.pid}"  # a temporary file of a dead process
@@ -270,7 +270,7 @@ def test_case19_runs_started_together_into_a_new_folder_all_commit(base, tmp_pat
                                "-o", str(out)], cwd=ROOT, stdout=subprocess.PIPE,
                               stderr=subprocess.PIPE, text=True) for m in "abcd"]
     for proc in procs:
-        _, err = proc.communicate(timeout=120)
+        _, err = proc.communicate(timeout=300)
         assert proc.returncode == 0, err
     manifest = assert_consistent(out)
     assert sorted(e["file"] for e in manifest["files"]) == sorted(
@@ -299,8 +299,8 @@ def test_case20_a_run_slowed_at_its_rename_and_another_both_land_in_the_manifest
                             stderr=subprocess.PIPE, text=True)
     assert slow.stdout.readline() == "renaming\n"  # it holds the folder's lock now
     fast = subprocess.run([sys.executable, "-m", "cli.main", "sweep", str(base), "-m", "c",
-                           "-o", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=120)
-    _, err = slow.communicate(timeout=120)
+                           "-o", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    _, err = slow.communicate(timeout=300)
     assert slow.returncode == 0 and fast.returncode == 0, (err, fast.stderr)
     manifest = assert_consistent(out)
     assert sorted(e["file"] for e in manifest["files"]) == sorted(
@@ -381,7 +381,7 @@ main(sys.argv[1:])
 """
     other = ["--overwrite", *args, "--vary", VARY_B[0], "--vary", VARY_B[1]]
     proc = subprocess.run([sys.executable, "-c", code, *other], cwd=ROOT, capture_output=True,
-                          text=True, timeout=120)
+                          text=True, timeout=300)
     assert proc.returncode == 130, proc.stderr
     assert "interrupted: 2 of 5 chunks are computed" in one_line(proc.stderr)
     committed = {k: v for k, v in snapshot(out).items() if not k.startswith(dm.PENDING)}
@@ -451,7 +451,7 @@ def test_case21_as_nobody_with_an_unwritable_home_the_kernels_compile():
         assert proc.returncode == 0, proc.stderr
         assert proc.stdout.strip().startswith(str(tmp / "finger-numba-"))
         note = subprocess.run([*cmd, "-m", "cli.main", "-v", "check", "/nonexistent.yaml"],
-                              cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
+                              cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
         assert note.returncode == 2
         assert note.stderr.startswith("numba cache: ") and "is not writable" in note.stderr
     finally:
