@@ -1,6 +1,14 @@
 """Shared fixtures: the paper's designs and a grid of configurations inside the workspace."""
+import signal
+
 import numpy as np
 import pytest
+
+# A test run started in the background by a non-interactive shell inherits SIGINT
+# ignored, and so would every process it starts: the tests that send a real SIGINT
+# to a `finger` process need Ctrl-C's default handling there.
+if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 from core.model.design import paper_design
 
