@@ -1,0 +1,267 @@
+"""Export a compiled linkage (``core.linkage_config.CompiledLinkage``) as a MuJoCo MJCF model.
+
+The model is the same compliant linkage, written for an independent engine:
+
+* every moving body is a MuJoCo body nested along the spanning tree (the tree
+  joints, in order), placed at the export pose q (default the closed rest
+  configuration ``q_closed``), with its frame = the body's frame;
+* every tree joint j is a hinge at the joint's point (child frame) about the
+  axis (0, 0, sign_j), with ``ref`` = q_j at the export pose. So the hinge's
+  qpos **is** the tool's q_j (the child turns by sign_j (q_j - offset_j)
+  relative to its parent) — the identity mapping, at any configuration:
+  ``qpos[jnt_qposadr[hinge named tree_joints[j]]] = q[j]``. The hinge's
+  torsional spring is ``stiffness`` = k_j, ``springref`` = the rest angle;
+* every cut joint is an ``<equality><connect>`` between a site on each of its
+  bodies at the joint's point; its torsional spring (k != 0) is a fixed tendon
+  with the coefficients of its angle a = W q + w0 (``coef`` = the W row,
+  ``springlength`` = rest - w0), so its length is a - w0;
+* every point-to-point spring is a spatial tendon between two sites
+  (``stiffness``, ``springlength`` = free length); the prismatic actuator
+  likewise, with ``springlength`` = rho0, the command;
+* a rotary actuator is a fixed tendon on the motor joint's angle (its W row)
+  with ``stiffness`` = k_a and ``springlength`` = angle0 - w0 (not a MuJoCo
+  position actuator: a tendon spring is counted by ``mj_energyPos``); a
+  torque actuator is a ``<motor>`` on that fixed tendon (stiffness 0), its
+  ctrl = the torque (keyframe ``export``); its energy -torque * a is not in
+  ``mj_energyPos``;
+* an established stick contact is a zero-length spatial tendon spring
+  (stiffness k_c) from a site at the frozen material point of the phalanx to a
+  site on the world at the object point: 1/2 k_c |x - x_c|^2. Object points
+  are world sites. Frictionless contacts are not exported (an established one
+  is refused): their energy 1/2 k_c delta^2 is the distance to a moving line,
+  which no MuJoCo spring measures.
+
+Everything else is for the engine only: gravity 0, contacts disabled (the
+model has no geoms), small positive masses and joint damping for a fast
+relaxation, energy computation enabled (``<flag energy="enable"/>``), so that
+``mj_energyPos`` gives the tool's V (``core.model.linkage.statics``) less
+the torque term. Units: m, rad, kg, s, N, N*m (``<compiler angle="radian"/>``).
+
+The mapping and the command are also stored in ``<custom>``: text
+``finger_tree_joints`` (the hinge names in the order of q), numeric
+``finger_q_export`` (the export pose), ``finger_command`` (u) and
+``finger_actuator_w0`` (w0 of the actuated joint's angle, so a = its tendon's
+length + w0).
+"""
+from __future__ import annotations
+
+import math
+import xml.etree.ElementTree as ET
+
+import numpy as np
+
+from core.model.linkage.arrays import FRICTIONLESS, PRISMATIC, ROTARY, TORQUE
+
+BODY_MASS = 1e-3      # [kg] each moving body's mass: small but positive
+BODY_INERTIA = 1e-7   # [kg*m^2] about each axis, at the body's frame origin
+JOINT_DAMPING = 1e-4  # [N*m*s/rad] on every hinge, for a fast relaxation
+TIMESTEP = 1e-4       # [s]
+_KIND = {PRISMATIC: "prismatic", ROTARY: "rotary", TORQUE: "torque"}
+
+
+class MjcfExportError(ValueError):
+    """A linkage state the export cannot write (an established frictionless contact)."""
+
+
+def body_poses(lk, q) -> tuple[np.ndarray, np.ndarray]:
+    """(theta [B], origin [B, 2]) of every body at the tree-joint angles q [rad] (plain numpy:
+    the export needs no compiled kernel)."""
+    B = lk.on_path.shape[0]
+    theta, origin = np.zeros(B), np.zeros((B, 2))
+    for j in range(lk.tj_parent.shape[0]):
+        P, C = int(lk.tj_parent[j]), int(lk.tj_child[j])
+        x = origin[P] + _rot(theta[P]) @ lk.tj_ppt[j]
+        theta[C] = theta[P] + lk.tj_sign[j] * (q[j] - lk.tj_offset[j])
+        origin[C] = x - _rot(theta[C]) @ lk.tj_cpt[j]
+    return theta, origin
+
+
+def _rot(th: float) -> np.ndarray:
+    c, s = math.cos(th), math.sin(th)
+    return np.array([[c, -s], [s, c]])
+
+
+def joint_angles(lk, q) -> np.ndarray:
+    """Every joint's angle a = W q + w0 [rad]."""
+    return lk.W @ np.asarray(q, float) + lk.w0
+
+
+def unloaded_command(lk, q) -> float:
+    """The command that leaves the actuator unloaded at q (rho, the motor angle, or 0)."""
+    kind, idx = int(lk.act_kind[0]), int(lk.act_index[0])
+    if kind == PRISMATIC:
+        theta, origin = body_poses(lk, q)
+        a, b = (origin[lk.sp_body[idx, e]] + _rot(theta[lk.sp_body[idx, e]]) @ lk.sp_pt[idx, e]
+                for e in range(2))
+        return float(np.hypot(*(a - b)))
+    if kind == ROTARY:
+        return float(joint_angles(lk, q)[idx])
+    return 0.0
+
+
+def _f(x: float) -> str:
+    """A number, written so that it reads back exactly."""
+    x = float(x)
+    return "0" if x == 0.0 else repr(x)
+
+
+def _v(*xs) -> str:
+    return " ".join(_f(x) for x in xs)
+
+
+def export_mjcf(compiled, command: float | None = None, *, q=None, contact_state=None,
+                contact_pt=None) -> str:
+    """The MJCF XML text of ``compiled`` (a ``CompiledLinkage``) for the command u
+    (rho0 [m], angle0 [rad] or torque [N*m]; default: the unloaded command at the export pose).
+
+    ``q``: the export pose [rad] (default ``compiled.q_closed``); it only places the
+    bodies (qpos = q is the identity mapping at any pose). ``contact_state`` [C]
+    (1 = established) and ``contact_pt`` [C, 2] (the frozen material points in
+    their phalanx's frame [m], as in a KSM row): the established stick contacts
+    are exported as springs; default none.
+    """
+    lk, names = compiled.linkage, compiled.names
+    m, L = lk.tj_parent.shape[0], lk.cut_a.shape[0]
+    C = lk.ct_body.shape[0]
+    q = np.asarray(compiled.q_closed if q is None else q, float)
+    state = np.zeros(C, int) if contact_state is None else np.asarray(contact_state, int)
+    pts = np.zeros((C, 2)) if contact_pt is None else np.asarray(contact_pt, float).reshape(C, 2)
+    kind, idx = int(lk.act_kind[0]), int(lk.act_index[0])
+    u = unloaded_command(lk, q) if command is None else float(command)
+    for c in range(C):
+        if state[c] and lk.ct_model[c] == FRICTIONLESS:
+            raise MjcfExportError(
+                f"contact {names.contacts[c]!r} is frictionless: not exported to MJCF "
+                "(only stick contacts are; see docs/mujoco.md)")
+    theta, origin = body_poses(lk, q)
+    bodies = names.bodies
+
+    root = ET.Element("mujoco", model=f"finger_{compiled.name}")
+    root.append(ET.Comment(
+        f" finger: mechanism {compiled.name!r} exported by core/mjcf.py. Units: m, rad, kg, s, "
+        "N, N*m. Mapping: qpos[jnt_qposadr[hinge tree_joints[j]]] = q[j], the tool's tree-joint "
+        "angle (hinge axis (0, 0, sign_j), ref = q_j at the export pose). Tendon lengths: "
+        "spatial = the spring's length [m]; fixed = a - w0 [rad] of the joint's angle "
+        "a = W q + w0. mj_energyPos = V of the tool (statics.py) except a torque actuator's "
+        "-torque * a. "))
+    ET.SubElement(root, "compiler", angle="radian", autolimits="true")
+    opt = ET.SubElement(root, "option", gravity="0 0 0", timestep=_f(TIMESTEP), integrator="implicitfast")
+    ET.SubElement(opt, "flag", energy="enable", contact="disable")
+    default = ET.SubElement(root, "default")
+    ET.SubElement(default, "joint", damping=_f(JOINT_DAMPING))
+    ET.SubElement(default, "site", size="0.001")
+
+    custom = ET.SubElement(root, "custom")
+    ET.SubElement(custom, "text", name="finger_tree_joints", data=" ".join(names.tree_joints))
+    ET.SubElement(custom, "text", name="finger_actuator", data=_KIND[kind])
+    ET.SubElement(custom, "numeric", name="finger_q_export", data=_v(*q))
+    ET.SubElement(custom, "numeric", name="finger_command", data=_f(u))
+    w0_act = 0.0 if kind == PRISMATIC else float(lk.w0[idx])
+    ET.SubElement(custom, "numeric", name="finger_actuator_w0", data=_f(w0_act))
+
+    world = ET.SubElement(root, "worldbody")
+    elem = {0: world}
+    for j in range(m):
+        P, Cb = int(lk.tj_parent[j]), int(lk.tj_child[j])
+        rel = theta[Cb] - theta[P]
+        pos = _rot(-theta[P]) @ (origin[Cb] - origin[P])
+        body = ET.SubElement(elem[P], "body", name=bodies[Cb], pos=_v(pos[0], pos[1], 0.0),
+                             quat=_v(math.cos(rel / 2), 0.0, 0.0, math.sin(rel / 2)))
+        ET.SubElement(body, "inertial", pos="0 0 0", mass=_f(BODY_MASS),
+                      diaginertia=_v(BODY_INERTIA, BODY_INERTIA, BODY_INERTIA))
+        hinge = dict(name=names.tree_joints[j], type="hinge",
+                     pos=_v(lk.tj_cpt[j, 0], lk.tj_cpt[j, 1], 0.0),
+                     axis=_v(0.0, 0.0, lk.tj_sign[j]), ref=_f(q[j]))
+        if lk.k_joint[j] != 0.0:
+            hinge.update(stiffness=_f(lk.k_joint[j]), springref=_f(lk.rest_joint[j]))
+        ET.SubElement(body, "joint", **hinge)
+        elem[Cb] = body
+
+    def site(b: int, name: str, xy) -> str:
+        ET.SubElement(elem[int(b)], "site", name=name, pos=_v(xy[0], xy[1], 0.0))
+        return name
+
+    for b, points in compiled.body_points.items():
+        bi = bodies.index(b) if isinstance(b, str) else int(b)
+        for p, xy in points.items():
+            site(bi, f"{bodies[bi]}.{p}", xy)
+    for c in range(C):
+        site(0, f"object.{names.contacts[c]}", lk.ct_anchor[c])
+
+    tendon = ET.SubElement(root, "tendon")
+    equality = ET.SubElement(root, "equality")
+
+    def fixed(name: str, row, stiffness: float, target: float | None):
+        coef = np.asarray(row, float)
+        if target is not None and target == -1.0:  # -1 exactly means "length at qpos0" to MuJoCo
+            coef, target = -coef, 1.0
+        attrs = dict(name=name, stiffness=_f(stiffness))
+        if target is not None:
+            attrs["springlength"] = _f(target)
+        t = ET.SubElement(tendon, "fixed", **attrs)
+        for k in range(m):
+            if coef[k] != 0.0:
+                ET.SubElement(t, "joint", joint=names.tree_joints[k], coef=_f(coef[k]))
+
+    def spatial(name: str, ends, stiffness: float, length: float):
+        t = ET.SubElement(tendon, "spatial", name=name, stiffness=_f(stiffness),
+                          springlength=_f(length), width="0.0005")
+        for s in ends:
+            ET.SubElement(t, "site", site=s)
+
+    for c in range(L):
+        jn = names.cut_joints[c]
+        a = site(lk.cut_a[c], f"cut.{jn}.a", lk.cut_apt[c])
+        b = site(lk.cut_b[c], f"cut.{jn}.b", lk.cut_bpt[c])
+        ET.SubElement(equality, "connect", name=jn, site1=a, site2=b)
+        J = m + c
+        if lk.k_joint[J] != 0.0:
+            fixed(f"joint.{jn}", lk.W[J], lk.k_joint[J], lk.rest_joint[J] - lk.w0[J])
+    for s in range(lk.sp_k.shape[0]):
+        sn = names.springs[s]
+        ends = [site(lk.sp_body[s, e], f"spring.{sn}.{e}", lk.sp_pt[s, e]) for e in range(2)]
+        if kind == PRISMATIC and s == idx:
+            spatial("actuator", ends, lk.act_k[0], u)
+        else:
+            spatial(f"spring.{sn}", ends, lk.sp_k[s], lk.sp_len0[s])
+    if kind == ROTARY:
+        fixed("actuator", lk.W[idx], lk.act_k[0], u - lk.w0[idx])
+    elif kind == TORQUE:
+        fixed("actuator", lk.W[idx], 0.0, None)
+    for c in range(C):
+        if state[c]:
+            cn = names.contacts[c]
+            ends = [site(lk.ct_body[c], f"contact.{cn}", pts[c]), f"object.{cn}"]
+            spatial(f"contact.{cn}", ends, lk.ct_k[c], 0.0)
+    if kind == TORQUE:
+        act = ET.SubElement(root, "actuator")
+        ET.SubElement(act, "motor", name="actuator", tendon="actuator", gear="1", ctrllimited="false")
+        key = ET.SubElement(root, "keyframe")
+        ET.SubElement(key, "key", name="export", qpos=_v(*_mj_order(compiled, q)), ctrl=_f(u))
+    if len(equality) == 0:
+        root.remove(equality)
+    ET.indent(root)
+    return ET.tostring(root, encoding="unicode") + "\n"
+
+
+def _mj_order(compiled, q) -> list[float]:
+    """q in MuJoCo's qpos order (depth-first along the body tree, as the XML nests the bodies)."""
+    lk = compiled.linkage
+    m = lk.tj_parent.shape[0]
+    children: dict[int, list[int]] = {}
+    for j in range(m):
+        children.setdefault(int(lk.tj_parent[j]), []).append(j)
+    order: list[int] = []
+
+    def walk(b: int):
+        for j in children.get(b, []):
+            order.append(j)
+            walk(int(lk.tj_child[j]))
+
+    walk(0)
+    return [float(q[j]) for j in order]
+
+
+def tree_joint_qposadr(model, compiled) -> np.ndarray:
+    """For a loaded ``mujoco.MjModel`` of ``export_mjcf(compiled)``: qpos index of each q_j."""
+    return np.array([model.jnt_qposadr[model.joint(n).id] for n in compiled.names.tree_joints])
