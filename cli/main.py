@@ -45,6 +45,7 @@ COMMANDS = {
     "check": ("cli.check", "Validate a config and print its geometry diagnostics."),
     "report": ("cli.report", "Reproduce the paper's figures and tables as an HTML report."),
     "design-map": ("cli.design_map", "Sweep a grid of designs (on Dask) and map their grasp."),
+    "export": ("cli.export", "Export a linkage config to another engine (mjcf: MuJoCo)."),
 }
 
 EXIT_INTERNAL, EXIT_INPUT, EXIT_MODEL, EXIT_INTERRUPTED = 1, 2, 3, 130

@@ -163,3 +163,34 @@ def test_sweep_leaving_the_workspace_is_exit_3(tmp_path):
     assert result.exit_code == 3, result.output
     assert "mechanism a" in result.output and "rho0 = " in result.output
     assert not (tmp_path / "o").exists()
+
+
+# --- finger export mjcf (writing needs no MuJoCo) ------------------------------
+def test_export_mjcf_writes_the_command(tmp_path):
+    out = tmp_path / "a.xml"
+    result = run("export", "mjcf", PAPER_LINKAGE, "-m", "b", "--command", "25 mm", "-o", out)
+    assert result.exit_code == 0, result.output
+    text = out.read_text()
+    assert 'model="finger_b"' in text and 'name="finger_command" data="0.025"' in text
+    assert '<spatial name="actuator"' in text and 'springlength="0.025"' in text
+    assert run("export", "mjcf", PAPER_LINKAGE, "-o", out).exit_code == 2  # exists
+    assert run("export", "mjcf", PAPER_LINKAGE, "-o", out, "--overwrite").exit_code == 0
+    assert 'model="finger_a"' in out.read_text()  # default: the first mechanism
+
+
+def test_export_mjcf_bad_input_is_exit_2(tmp_path):
+    out = tmp_path / "x.xml"
+    assert run("export", "mjcf", PAPER_LINKAGE, "-m", "zz", "-o", out).exit_code == 2
+    result = CliRunner().invoke(main, ["export", "mjcf", str(THREE), "--command", "3 mm", "-o", str(out)])
+    assert result.exit_code == 2 and "--command" in result.output
+    assert not out.exists()
+
+
+def test_export_mjcf_load_without_mujoco_is_exit_2(tmp_path, monkeypatch):
+    import sys
+    monkeypatch.setitem(sys.modules, "mujoco", None)  # import mujoco -> ImportError
+    out = tmp_path / "x.xml"
+    result = CliRunner().invoke(main, ["export", "mjcf", str(THREE), "--load", "-o", str(out)])
+    assert result.exit_code == 2 and "pip install finger[mujoco]" in result.output
+    assert not out.exists()
+    assert run("export", "mjcf", THREE, "-o", out).exit_code == 0  # writing needs no MuJoCo
