@@ -46,6 +46,7 @@ COMMANDS = {
     "report": ("cli.report", "Reproduce the paper's figures and tables as an HTML report."),
     "design-map": ("cli.design_map", "Sweep a grid of designs (on Dask) and map their grasp."),
     "export": ("cli.export", "Export a linkage config to another engine (mjcf: MuJoCo)."),
+    "validate": ("cli.validate", "Check a linkage config's KSM against MuJoCo's statics."),
 }
 
 EXIT_INTERNAL, EXIT_INPUT, EXIT_MODEL, EXIT_INTERRUPTED = 1, 2, 3, 130

@@ -194,3 +194,11 @@ def test_export_mjcf_load_without_mujoco_is_exit_2(tmp_path, monkeypatch):
     assert result.exit_code == 2 and "pip install finger[mujoco]" in result.output
     assert not out.exists()
     assert run("export", "mjcf", THREE, "-o", out).exit_code == 0  # writing needs no MuJoCo
+
+
+def test_validate_without_mujoco_is_exit_2(tmp_path, monkeypatch):
+    import sys
+    monkeypatch.setitem(sys.modules, "mujoco", None)
+    result = CliRunner().invoke(main, ["validate", str(PAPER_LINKAGE), "-o", str(tmp_path / "v")])
+    assert result.exit_code == 2 and "pip install finger[mujoco]" in result.output
+    assert not (tmp_path / "v").exists()

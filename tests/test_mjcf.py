@@ -118,3 +118,24 @@ def test_frictionless_contact_refused():
     C = cl.linkage.ct_body.shape[0]
     with pytest.raises(MjcfExportError, match="frictionless"):
         export_mjcf(cl, contact_state=[1] + [0] * (C - 1), contact_pt=np.zeros((C, 2)))
+
+
+@pytest.mark.parametrize("path", ["configs/paper-linkage.yaml", "configs/three-phalanx.yaml"])
+def test_validate_mujoco_equilibria_are_the_ksm(path, tmp_path):
+    """finger validate: MuJoCo's statics of the exported model reach the KSM's equilibria and K_M."""
+    import pandas as pd
+    from click.testing import CliRunner
+
+    from cli.main import main
+
+    result = CliRunner().invoke(main, ["validate", path, "--engine", "mujoco", "-o", str(tmp_path)],
+                                catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+    for name in load_linkage_config(path).mechanisms:
+        df = pd.read_parquet(tmp_path / f"validate_{name}.parquet")
+        assert len(df) == 11 or name == "frictionless"  # frictionless contacts: points left out
+        assert len(df) >= 4
+        assert df.same_assembly_mode.all()
+        assert df.max_abs_dq_rad.max() < 1e-11
+        assert df.loop_gap_m.max() < 1e-13
+        assert df.max_rel_dK.max() < 1e-7  # K_M from a central difference of MuJoCo's forces

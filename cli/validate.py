@@ -1,0 +1,71 @@
+"""``finger validate``: a linkage config's KSM equilibria against an independent engine (MuJoCo).
+
+``core.mjcf_validate``: at a coarse grid of the command, MuJoCo's static
+equilibrium of the exported model (``core.mjcf``) against the KSM's, and its
+stiffness K_M; one ``validate_<mechanism>.parquet`` per mechanism.
+"""
+from __future__ import annotations
+
+import click
+
+from cli.export import require_mujoco
+from cli.options import config_argument, mechanism_option, output_options, resolve_output, say
+
+
+@click.command("validate")
+@config_argument()
+@mechanism_option()
+@click.option("--engine", type=click.Choice(["mujoco"]), default="mujoco", show_default=True,
+              help="The engine to compare with (needs finger[mujoco]).")
+@click.option("--points", type=click.IntRange(2, 1001), default=11, show_default=True,
+              help="Commands of the grid, from the config's sweep start to its stop.")
+@output_options
+def command(config, mechanisms, engine, points, out, overwrite):
+    """Compare the KSM of a linkage CONFIG with MuJoCo's statics of the exported
+    model at a coarse grid of the command: equilibrium angles, loop gap, K_M
+    (docs/mujoco.md). Writes validate_<mechanism>.parquet.
+
+    \b
+    Example:
+      finger validate configs/paper-linkage.yaml --engine mujoco -m a -o out
+    """
+    mujoco = require_mujoco(f"finger validate --engine {engine}")
+    import io
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from core.linkage_config import load_linkage_config
+    from core.mjcf_validate import validate
+    from core.output import atomic_write_bytes
+    from core.studies import StudyInputError
+
+    folder, overwrite = resolve_output(out, overwrite)
+    cfg = load_linkage_config(config)
+    names = list(mechanisms) or list(cfg.mechanisms)
+    for name in names:
+        if name not in cfg.mechanisms:
+            raise StudyInputError(f"--mechanism {name!r}: not in {config}; its mechanisms: "
+                                  f"{', '.join(cfg.mechanisms)}")
+        if (folder / f"validate_{name}.parquet").exists() and not overwrite:
+            raise StudyInputError(f"{folder / f'validate_{name}.parquet'} exists "
+                                  "(use --overwrite to replace it)")
+    folder.mkdir(parents=True, exist_ok=True)
+    for name in names:
+        cols = validate(mujoco, cfg, name, points)
+        table = pa.table(cols).replace_schema_metadata({
+            "finger.config": cfg.text, "finger.config_sha256": cfg.sha256, "finger.mechanism": name,
+            "finger.engine": f"mujoco {mujoco.__version__}"})
+        buf = io.BytesIO()
+        pq.write_table(table, buf)
+        path = folder / f"validate_{name}.parquet"
+        atomic_write_bytes(path, buf.getvalue())
+        n = len(cols[cfg.command])
+        if n == 0:
+            say(f"  {name}: no grid point to compare (every one has a frictionless contact)")
+            continue
+        left = f" ({points - n} with a frictionless contact left out)" if n < points else ""
+        say(f"  {name}: {n} of {points} points{left}; "
+            f"max |q_mujoco - q_ksm| {max(cols['max_abs_dq_rad']):.2e} rad, loop gap "
+            f"{max(cols['loop_gap_m']):.1e} m, max rel |dK_M| {max(cols['max_rel_dK']):.1e} "
+            f"-> {path}")
