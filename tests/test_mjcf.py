@@ -52,7 +52,9 @@ def energy_samples(path, name, samples=SAMPLES, seed=13):
     rng = np.random.default_rng(seed)
     models: dict = {}
     out = []
-    while len(out) < samples:
+    for _ in range(20 * samples):  # a draw outside the workspace is drawn again
+        if len(out) == samples:
+            break
         k = int(rng.integers(rows.shape[0]))
         row = rows[k]
         u, q_row = float(row[ksm.R_U]), row[ksm.R_Q:ksm.R_Q + m]
@@ -78,6 +80,7 @@ def energy_samples(path, name, samples=SAMPLES, seed=13):
         eq = data.efc_type == mujoco.mjtConstraint.mjCNSTR_EQUALITY
         gap = max([0.0, *np.abs(data.efc_pos[eq]), *np.abs(closure_gaps(lk, q)).ravel()])
         out.append((V, float(data.energy[0]), max(errs, default=0.0), gap))
+    assert len(out) == samples
     return np.array(out)
 
 
@@ -139,3 +142,43 @@ def test_validate_mujoco_equilibria_are_the_ksm(path, tmp_path):
         assert df.max_abs_dq_rad.max() < 1e-11
         assert df.loop_gap_m.max() < 1e-13
         assert df.max_rel_dK.max() < 1e-7  # K_M from a central difference of MuJoCo's forces
+
+
+def test_torque_actuator_is_a_motor_on_the_joint_angle(tmp_path):
+    """A torque actuator: mj_energyPos - u a = V (its -u a is not MuJoCo's), and the KSM's
+    equilibria are MuJoCo's with the motor's ctrl = the torque."""
+    import yaml
+
+    from core.mjcf_validate import validate
+
+    data = yaml.safe_load(open("configs/three-phalanx.yaml"))
+    data["linkage"]["actuator"] = {"kind": "torque", "joint": "motor"}
+    data["linkage"]["joints"]["motor"].update(stiffness="0.2 N*m/rad", rest="10 deg")
+    data["sweep"] = {"start": "0 N*m", "stop": "0.3 N*m", "points": 7}
+    data.pop("qsm")
+    path = tmp_path / "torque.yaml"
+    path.write_text(yaml.safe_dump(data))
+    cfg = load_linkage_config(path)
+    cl = cfg.mechanisms["stick"]
+    lk, C = cl.linkage, cl.linkage.ct_body.shape[0]
+    u = 0.013
+    model, d = _model(export_mjcf(cl, u))
+    assert model.nu == 1 and model.key("export").ctrl[0] == u
+    rng = np.random.default_rng(1)
+    checked = 0
+    for _ in range(200):
+        if checked == 20:
+            break
+        wk = start_work(lk, cl.q_closed, np.zeros(C, np.int64))
+        if not configure(lk, wk, cl.psi_rest + rng.normal(0, 0.03, lk.psi_idx.size), cl.mode_sign):
+            continue
+        checked += 1
+        d.qpos[tree_joint_qposadr(model, cl)] = wk.q
+        mujoco.mj_forward(model, d)
+        a = d.ten_length[model.tendon("actuator").id] + model.numeric("finger_actuator_w0").data[0]
+        V = statics_at(lk, wk.q, np.zeros(C, np.int64), np.zeros((C, 2)), u, cl.mode_sign)[0]
+        assert abs(d.energy[0] - u * a - V) <= 1e-12 * abs(V)
+    assert checked == 20
+    cols = validate(mujoco, cfg, "stick", points=7)
+    assert max(cols["max_abs_dq_rad"]) < 1e-11 and all(cols["same_assembly_mode"])
+    assert max(cols["contact_state"]) > 0  # the sweep reaches contacts
