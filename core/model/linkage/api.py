@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import LinkageEquilibriumNotFound, LinkageWorkspaceExit
+from core.model.errors import LinkageEquilibriumNotFound, LinkageWorkspaceExit
 from . import ksm, qsm
 from .arrays import Linkage, new_work
 from .kinematics import configure

@@ -178,7 +178,7 @@ def _borrow():
 
     if config.DISABLE_JIT:
         return _identity
-    from ..statics import borrowed as compiled
+    from core.model.statics import borrowed as compiled
     return compiled
 
 
