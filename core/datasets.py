@@ -184,9 +184,17 @@ def arrow_table(columns: dict[str, np.ndarray], *, config_yaml: str, provenance:
                 diagnostics: dict | None = None) -> pa.Table:
     """An Arrow table of ``columns`` with units in the field metadata and the
     resolved config, provenance and (if given) design diagnostics in the schema metadata."""
+    described = {name: (values, *_spec(name)) for name, values in columns.items()}
+    return described_table(described, config_yaml=config_yaml, provenance=provenance,
+                           diagnostics=diagnostics)
+
+
+def described_table(columns: dict, *, config_yaml: str, provenance: dict,
+                    diagnostics: dict | None = None) -> pa.Table:
+    """``arrow_table`` for columns that carry their own description:
+    name -> (values, Arrow type, unit, description)."""
     fields, arrays = [], []
-    for name, values in columns.items():
-        dtype, unit, description = _spec(name)
+    for name, (values, dtype, unit, description) in columns.items():
         fields.append(pa.field(name, dtype, nullable=False,
                                metadata={b"unit": unit.encode(), b"description": description.encode()}))
         arrays.append(pa.array(np.asarray(values), type=dtype))

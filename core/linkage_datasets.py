@@ -22,8 +22,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from core.datasets import (
-    CONFIG_KEY, DIAGNOSTICS_KEY, FRAME_ID, PROVENANCE_KEY, TOPIC_SCENE, TOPIC_STATE,
-    frame_rows, log_period_ns, scene_update_schema,
+    FRAME_ID, TOPIC_SCENE, TOPIC_STATE, described_table, frame_rows, log_period_ns,
+    scene_update_schema,
 )
 
 _BODY, _PHALANX, _JOINT = (0.4, 0.4, 0.45, 1.0), (0.2, 0.35, 0.7, 1.0), (0.1, 0.1, 0.1, 1.0)
@@ -38,17 +38,10 @@ def _arrow_type(values: np.ndarray) -> pa.DataType:
 def write_linkage_parquet(path, columns: dict, *, config_yaml: str, provenance: dict,
                           diagnostics: dict | None = None) -> int:
     """Write ``columns`` (name -> (values, unit, description)) as Parquet; returns the rows."""
-    fields, arrays = [], []
-    for name, (values, unit, description) in columns.items():
-        dtype = _arrow_type(values)
-        fields.append(pa.field(name, dtype, nullable=False,
-                               metadata={b"unit": unit.encode(), b"description": description.encode()}))
-        arrays.append(pa.array(np.asarray(values), type=dtype))
-    meta = {CONFIG_KEY: config_yaml.encode(),
-            PROVENANCE_KEY: json.dumps(provenance, sort_keys=True).encode()}
-    if diagnostics is not None:
-        meta[DIAGNOSTICS_KEY] = json.dumps(diagnostics, sort_keys=True).encode()
-    table = pa.Table.from_arrays(arrays, schema=pa.schema(fields, metadata=meta))
+    described = {name: (values, _arrow_type(values), unit, description)
+                 for name, (values, unit, description) in columns.items()}
+    table = described_table(described, config_yaml=config_yaml, provenance=provenance,
+                            diagnostics=diagnostics)
     pq.write_table(table, str(path), compression="zstd")
     return table.num_rows
 
