@@ -76,19 +76,25 @@ def _add_angle_term(lk, wk, J, force, stiff, want_K):
 
 
 @njit(cache=True, inline='always')
+def _spring_ends(lk, wk, s):
+    """(body A, body B, X_A, X_B) of point-to-point spring s, base frame [m]."""
+    A, B = lk.sp_body[s, 0], lk.sp_body[s, 1]
+    ax, ay = world_point(lk, wk, A, lk.sp_pt[s, 0, 0], lk.sp_pt[s, 0, 1])
+    bx, by = world_point(lk, wk, B, lk.sp_pt[s, 1, 0], lk.sp_pt[s, 1, 1])
+    return A, B, ax, ay, bx, by
+
+
+@njit(cache=True, inline='always')
 def spring_length(lk, wk, s):
     """Length l_s = |X_A - X_B| of point-to-point spring s [m]."""
-    ax, ay = world_point(lk, wk, lk.sp_body[s, 0], lk.sp_pt[s, 0, 0], lk.sp_pt[s, 0, 1])
-    bx, by = world_point(lk, wk, lk.sp_body[s, 1], lk.sp_pt[s, 1, 0], lk.sp_pt[s, 1, 1])
+    _, _, ax, ay, bx, by = _spring_ends(lk, wk, s)
     return math.hypot(ax - bx, ay - by)
 
 
 @njit(cache=True, inline='always')
 def spring_rate(lk, wk, s, out):
     """dl_s/dpsi [m/rad] into ``out``; returns l_s [m]. For the prismatic actuator this is H (Eq. 15)."""
-    A, B = lk.sp_body[s, 0], lk.sp_body[s, 1]
-    ax, ay = world_point(lk, wk, A, lk.sp_pt[s, 0, 0], lk.sp_pt[s, 0, 1])
-    bx, by = world_point(lk, wk, B, lk.sp_pt[s, 1, 0], lk.sp_pt[s, 1, 1])
+    A, B, ax, ay, bx, by = _spring_ends(lk, wk, s)
     dx, dy = ax - bx, ay - by
     length = math.hypot(dx, dy)
     ux, uy = dx / length, dy / length
@@ -101,11 +107,10 @@ def spring_rate(lk, wk, s, out):
 
 @njit(cache=True, inline='always')
 def _add_spring_term(lk, wk, s, k, free_length, want_K):
-    """Energy 1/2 k (l_s - l0)^2 of a point-to-point spring into S and K (Eq. 25 for the actuator)."""
+    """Energy 1/2 k (l_s - l0)^2 of a point-to-point spring into S and K (Eq. 25 for the
+    actuator); returns the energy [J]."""
     n = lk.psi_idx.shape[0]
-    A, B = lk.sp_body[s, 0], lk.sp_body[s, 1]
-    ax, ay = world_point(lk, wk, A, lk.sp_pt[s, 0, 0], lk.sp_pt[s, 0, 1])
-    bx, by = world_point(lk, wk, B, lk.sp_pt[s, 1, 0], lk.sp_pt[s, 1, 1])
+    A, B, ax, ay, bx, by = _spring_ends(lk, wk, s)
     dx, dy = ax - bx, ay - by
     length = math.hypot(dx, dy)
     ux, uy = dx / length, dy / length
@@ -128,6 +133,8 @@ def _add_spring_term(lk, wk, s, k, free_length, want_K):
                 wk.K[a, b] += kab
                 if b != a:
                     wk.K[b, a] += kab
+    e = length - free_length
+    return 0.5 * k * e * e
 
 
 @njit(cache=True, inline='always')
@@ -188,7 +195,8 @@ def release_value(lk, wk, c):
 
 @njit(cache=True, inline='always')
 def _add_stick_term(lk, wk, c, want_K):
-    """1/2 k_c |x - x_c|^2: S += k_c J^T (x - x_c) = -J^T f; K += k_c J^T J + k_c (x - x_c) . d2x."""
+    """1/2 k_c |x - x_c|^2: S += k_c J^T (x - x_c) = -J^T f; K += k_c J^T J + k_c (x - x_c) . d2x.
+    Returns the energy [J]."""
     n = lk.psi_idx.shape[0]
     b, k = lk.ct_body[c], lk.ct_k[c] * wk.k_scale[c]
     x, y = world_point(lk, wk, b, wk.contact_pt[c, 0], wk.contact_pt[c, 1])
@@ -205,11 +213,13 @@ def _add_stick_term(lk, wk, c, want_K):
                 wk.K[a, d] += kad
                 if d != a:
                     wk.K[d, a] += kad
+    return 0.5 * k * (ex * ex + ey * ey)
 
 
 @njit(cache=True, inline='always')
 def _add_frictionless_term(lk, wk, c, want_K):
-    """1/2 k_c delta^2 with delta = n . (X_o - x_c): S += k_c delta d delta; K += k_c (dd dd^T + delta d2 delta)."""
+    """1/2 k_c delta^2 with delta = n . (X_o - x_c): S += k_c delta d delta; K += k_c (dd dd^T + delta d2 delta).
+    Returns the energy [J]."""
     n = lk.psi_idx.shape[0]
     b, k = lk.ct_body[c], lk.ct_k[c] * wk.k_scale[c]
     tx, ty, nx, ny, ox, oy = contact_axes(lk, wk, c)
@@ -239,6 +249,7 @@ def _add_frictionless_term(lk, wk, c, want_K):
                 wk.K[a, d] += kad
                 if d != a:
                     wk.K[d, a] += kad
+    return 0.5 * k * delta * delta
 
 
 @njit(cache=True)
@@ -270,22 +281,14 @@ def statics_into(lk, wk, command, want_K):
         else:
             k, l0 = lk.sp_k[s], lk.sp_len0[s]
         if k != 0.0:
-            e = spring_length(lk, wk, s) - l0
-            V += 0.5 * k * e * e
-            _add_spring_term(lk, wk, s, k, l0, want_K)
+            V += _add_spring_term(lk, wk, s, k, l0, want_K)
     for c in range(lk.ct_body.shape[0]):
         if wk.state[c] == 0:
             continue
-        k = lk.ct_k[c] * wk.k_scale[c]
         if lk.ct_model[c] == FRICTIONLESS:
-            delta = line_depth(lk, wk, c)[0]
-            V += 0.5 * k * delta * delta
-            _add_frictionless_term(lk, wk, c, want_K)
+            V += _add_frictionless_term(lk, wk, c, want_K)
         else:
-            x, y = contact_point(lk, wk, c)
-            ex, ey = x - lk.ct_anchor[c, 0], y - lk.ct_anchor[c, 1]
-            V += 0.5 * k * (ex * ex + ey * ey)
-            _add_stick_term(lk, wk, c, want_K)
+            V += _add_stick_term(lk, wk, c, want_K)
     return V
 
 
