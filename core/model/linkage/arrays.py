@@ -117,7 +117,7 @@ class Work(NamedTuple):
     Statics: ``S`` [n], ``K`` [n, n]; ``vec`` [N_VEC, n] (rows ``V_*``) and ``mat`` [4, max(n, 2L), max(n, 2L) + n*n]
     are scratch. ``contact_pt`` [C, 2]: the frozen material point of each
     established stick contact, in its body's frame [m]. ``state`` [C]: 1 where
-    the contact is established. ``q_keep`` [4, m]: saved q vectors (a trial that
+    the contact is established. ``q_keep`` [5, m]: saved q vectors (a trial that
     leaves the workspace restores lambda from them). ``k_scale`` [C]: factor on
     each contact's stiffness (1; lowered only while a released stick contact is
     let go, ``ksm.let_go``).
@@ -163,7 +163,7 @@ def new_work(lk: Linkage) -> Work:
         mom2=np.zeros((B, n, n, 2)), S=np.zeros(n), K=np.zeros((n, n)),
         vec=np.zeros((N_VEC, n)), mat=np.zeros((4, side, side + n * n)),
         contact_pt=np.zeros((C, 2)), state=np.zeros(C, dtype=np.int64),
-        q_keep=np.zeros((4, m)), k_scale=np.ones(C),
+        q_keep=np.zeros((5, m)), k_scale=np.ones(C),
     )
 
 

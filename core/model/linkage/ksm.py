@@ -383,7 +383,7 @@ def sweep(lk, wk, us, psi_start, u_unloaded, mode, exact, out):
     span = abs(us[-1] - us[0]) if us.shape[0] > 1 else max(abs(us[0]), 1.0)
     tol = EVENT_TOL * span
     min_step = MIN_SUBSTEP * span
-    prev, psi, ev = psi_start.copy(), np.empty(n), np.empty(n)
+    prev, psi, ev, ev_first = psi_start.copy(), np.empty(n), np.empty(n), np.empty(n)
     g_prev, g_new, g_before = np.empty(C), np.empty(C), np.empty(C)
     status, it, _ = newton(lk, wk, prev, u_unloaded, mode)
     if status != OK:
@@ -433,13 +433,15 @@ def sweep(lk, wk, us, psi_start, u_unloaded, mode, exact, out):
                         located = True
                         _restore(wk, 3)
                         evaluate(lk, wk, psi, target, mode)
-                        status, u_c, _ = locate_event(lk, wk, c, u_prev, prev, target, psi, mode, tol, ev)
+                        status, u_c, it_c = locate_event(lk, wk, c, u_prev, prev, target, psi, mode, tol, ev)
                         if status != OK:
                             return row, status, k, u_c
                         if wk.state[c] == 0 and not _foot_on_segment(lk, wk, c):
                             continue  # the line passed the object point off the segment
                         if first < 0 or abs(u_c - u_prev) < abs(first_u - u_prev):
-                            first, first_u = c, u_c
+                            first, first_u, it = c, u_c, it_c
+                            ev_first[:] = ev
+                            _keep(wk, 4)  # q of the earliest event's equilibrium
                 if first < 0:
                     if located:  # wk holds a located event's equilibrium: back to the step's
                         _restore(wk, 3)
@@ -455,9 +457,10 @@ def sweep(lk, wk, us, psi_start, u_unloaded, mode, exact, out):
                 events += 1
                 if events > MAX_EVENTS_PER_POINT:
                     return row, NOT_CONVERGED, k, target
-                _restore(wk, 3)
-                evaluate(lk, wk, psi, target, mode)
-                status, u_e, it = locate_event(lk, wk, first, u_prev, prev, target, psi, mode, tol, ev)
+                u_e = first_u
+                ev[:] = ev_first
+                _restore(wk, 4)
+                evaluate(lk, wk, ev, u_e, mode)
                 # The event row is the equilibrium reached, in the state after the switch.
                 # A stick contact released with a tangential force left is no equilibrium
                 # of the new state: the path snaps from there, so |S| is the old state's.
