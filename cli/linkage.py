@@ -30,11 +30,10 @@ def sweep(config, mechanisms, model, steps, variant, switching, out, overwrite):
 
 def check(config, mechanisms):
     from core.linkage_config import load_linkage_config
-    from core.linkage_study import check_lines
+    from core.linkage_study import check_lines, format_command
 
     cfg = load_linkage_config(config)
     sw = cfg.sweep
-    from core.linkage_study import format_command
     say(f"{cfg.path}: valid linkage config, {len(cfg.mechanisms)} mechanism(s); sweep "
         f"{format_command(cfg, sw.start)} .. {format_command(cfg, sw.stop).split(' = ')[1]} "
         f"({sw.points} points)")

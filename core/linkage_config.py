@@ -23,8 +23,8 @@ from typing import Any
 import numpy as np
 
 from core.config import (
-    ANGLE, LENGTH, LINEAR_STIFFNESS, MAX_NAME, TORSIONAL_STIFFNESS, ConfigError, Dimension,
-    QuantityError, _NAME, _decode, _parse_yaml, _read_bytes, parse_quantity,
+    ANGLE, LENGTH, LINEAR_STIFFNESS, MAX_NAME, NON_NEGATIVE, POSITIVE, TORSIONAL_STIFFNESS,
+    ConfigError, Dimension, QuantityError, _NAME, _decode, _parse_yaml, _read_bytes, parse_quantity,
 )
 from core.model.linkage import arrays as la
 
@@ -186,15 +186,12 @@ class _Reader:
         return data
 
     def quantity(self, raw, key, dim, bound=None):
+        """One quantity in SI, its sign ``bound`` (POSITIVE, NON_NEGATIVE) and physical
+        bounds checked by ``core.config.parse_quantity``."""
         try:
-            value = parse_quantity(raw, dim)
+            return parse_quantity(raw, dim, bound=bound)
         except QuantityError as exc:
             self.fail(key, str(exc), raw)
-        if bound == "positive" and not value > 0:
-            self.fail(key, "must be positive", raw)
-        if bound == "non-negative" and value < 0:
-            self.fail(key, "must be positive or zero", raw)
-        return value
 
     def point(self, raw, key):
         if not isinstance(raw, list) or len(raw) != 2:
@@ -225,7 +222,7 @@ class _Reader:
         steps = data.get("steps", [])
         if not isinstance(steps, list):
             self.fail("qsm.steps", f"expected a list of steps, each {dim.describe()}", steps)
-        return tuple(self.quantity(s, f"qsm.steps[{i}]", dim, "positive") for i, s in enumerate(steps))
+        return tuple(self.quantity(s, f"qsm.steps[{i}]", dim, POSITIVE) for i, s in enumerate(steps))
 
     # -- references --
     def ref(self, raw, key, bodies):
@@ -297,7 +294,7 @@ class _Reader:
                 if not (np.hypot(*angle[1]) > 0 and np.hypot(*angle[3]) > 0):
                     self.fail(f"{jkey}.angle", "a ray's point must differ from the joint's point", j["angle"])
             k = self.quantity(j.get("stiffness", "0 N*m/rad"), f"{jkey}.stiffness", TORSIONAL_STIFFNESS,
-                              "non-negative")
+                              NON_NEGATIVE)
             rest = self.quantity(j.get("rest", "0 rad"), f"{jkey}.rest", ANGLE)
             out[name] = dict(a=a, b=b, pa=pa, pb=pb, angle=angle, k=k, rest=rest, key=jkey)
         return out
@@ -311,8 +308,8 @@ class _Reader:
             self.mapping(s, skey, _SPRING_KEYS, required=_SPRING_KEYS)
             ends = self.pair(s["between"], f"{skey}.between", bodies)
             out[name] = dict(ends=ends,
-                             k=self.quantity(s["stiffness"], f"{skey}.stiffness", LINEAR_STIFFNESS, "non-negative"),
-                             l0=self.quantity(s["free_length"], f"{skey}.free_length", LENGTH, "non-negative"))
+                             k=self.quantity(s["stiffness"], f"{skey}.stiffness", LINEAR_STIFFNESS, NON_NEGATIVE),
+                             l0=self.quantity(s["free_length"], f"{skey}.free_length", LENGTH, NON_NEGATIVE))
         return out
 
     def phalanges(self, data, key, bodies):
@@ -347,7 +344,7 @@ class _Reader:
             model = c.get("model", "stick")
             if model not in la.CONTACT_MODELS:
                 self.fail(f"{ckey}.model", f"expected one of: {', '.join(la.CONTACT_MODELS)}", model)
-            k = self.quantity(c["stiffness"], f"{ckey}.stiffness", LINEAR_STIFFNESS, "positive")
+            k = self.quantity(c["stiffness"], f"{ckey}.stiffness", LINEAR_STIFFNESS, POSITIVE)
             t = (p1 - p0) / length
             n = _rot90(t) if side == "left" else -_rot90(t)
             out[name] = dict(body=body, o=p0, t=t, n=n, length=length,
@@ -361,12 +358,12 @@ class _Reader:
         out = dict(kind=kind)
         if kind == "prismatic":
             out["ends"] = self.pair(data["between"], f"{key}.between", bodies)
-            out["k"] = self.quantity(data["stiffness"], f"{key}.stiffness", LINEAR_STIFFNESS, "positive")
+            out["k"] = self.quantity(data["stiffness"], f"{key}.stiffness", LINEAR_STIFFNESS, POSITIVE)
         else:
             if data["joint"] not in joints:
                 self.fail(f"{key}.joint", f"unknown joint; joints: {', '.join(joints)}", data["joint"])
             out["joint"] = data["joint"]
-            out["k"] = (self.quantity(data["stiffness"], f"{key}.stiffness", TORSIONAL_STIFFNESS, "positive")
+            out["k"] = (self.quantity(data["stiffness"], f"{key}.stiffness", TORSIONAL_STIFFNESS, POSITIVE)
                         if kind == "rotary" else 0.0)
         return out
 

@@ -251,7 +251,7 @@ def _provenance(cfg, study, extra):
 def _entry(cfg, study, fmt, run: LinkageRun, **extra):
     out = {"format": fmt, "study": study, "config_sha256": cfg.sha256, "config_path": str(cfg.path),
            "tool_version": tool_version(), "kind": run.kind, "mechanism": run.mechanism,
-           "model": run.kind, "step": run.step, "step_label": run.name.split("_")[-1] if run.step else None,
+           "model": run.kind, "step": run.step, "step_label": _step_label(cfg, run.step) if run.step else None,
            "rows": len(run), "timings": run.timings, "linkage": True}
     if run.diagnostics is not None:
         out["diagnostics"] = run.diagnostics
