@@ -171,15 +171,63 @@ def _identity(x):
     return x
 
 
-def _borrow():
-    """``core.model.statics.borrowed`` when compiling; the identity when numba runs the
-    kernels as plain Python (NUMBA_DISABLE_JIT), where intrinsics cannot run."""
+def _references():
+    """(as_ref, views): how the compiled kernels pass a ``Linkage`` and a ``Work`` to each other.
+
+    Numba passes a NamedTuple of arrays to a compiled callee as every field of every
+    array, one argument each: some 500 for a linkage and its work, copied at every
+    call, which costs more than the arithmetic of a loop closure. A kernel that calls
+    others therefore takes ``ref = as_ref(lk)`` (a pointer to the caller's copy, one
+    argument) and reads the fields through ``lk = views(ref)`` (only the fields it
+    uses are loaded). ``as_ref`` of a ref is the ref itself, ``views`` of a NamedTuple
+    its unreferenced views (``core.model.statics.borrowed``), so a kernel takes
+    either. Rule (as for ``borrowed``): a
+    ref lives as long as the function that made it; never return or store one.
+    As plain Python (NUMBA_DISABLE_JIT) both are the identity.
+    """
     from numba import config
 
     if config.DISABLE_JIT:
-        return _identity
-    from core.model.statics import borrowed as compiled
-    return compiled
+        return _identity, _identity
+    from numba import types
+    from numba.core import cgutils
+    from numba.extending import intrinsic
+
+    from core.model.statics import borrowed as borrow
+
+    def _arrays(ty):
+        return isinstance(ty, types.BaseTuple) and all(isinstance(t, types.Array) for t in ty)
+
+    @intrinsic
+    def as_ref(typingctx, value):
+        if isinstance(value, types.CPointer) and _arrays(value.dtype):
+            return value(value), lambda context, builder, sig, args: args[0]
+        if not _arrays(value):
+            return None
+
+        def codegen(context, builder, sig, args):
+            model = context.data_model_manager[value]
+            views = context.compile_internal(builder, lambda x: borrow(x), value(value), args)
+            slot = cgutils.alloca_once(builder, model.get_data_type())  # in the entry block
+            builder.store(model.as_data(builder, views), slot)
+            return slot
+        return types.CPointer(value)(value), codegen
+
+    @intrinsic
+    def views(typingctx, ref):
+        if _arrays(ref):
+            def same(context, builder, sig, args):
+                return context.compile_internal(builder, lambda x: borrow(x), ref(ref), args)
+            return ref(ref), same
+        if not (isinstance(ref, types.CPointer) and _arrays(ref.dtype)):
+            return None
+
+        def codegen(context, builder, sig, args):
+            model = context.data_model_manager[ref.dtype]
+            return model.from_data(builder, builder.load(args[0]))
+        return ref.dtype(ref), codegen
+
+    return as_ref, views
 
 
-borrowed = _borrow()
+as_ref, views = _references()

@@ -23,7 +23,7 @@ import math
 
 from numba import njit
 
-from .arrays import V_DPSI
+from .arrays import V_DPSI, as_ref, views
 
 CLOSURE_TOL = 1e-13  # |Phi|_inf relative to the linkage's length scale
 MAX_CLOSURE = 40
@@ -138,6 +138,7 @@ def close_loops(lk, wk, mode_sign):
     ``wk.phi_q`` filled; False where the loops do not close (outside the
     workspace, or only on another assembly mode).
     """
+    lk, wk = views(lk), views(wk)
     L2 = lk.lam_idx.shape[0]
     pose(lk, wk)
     if L2 == 0:
@@ -175,6 +176,7 @@ def close_loops(lk, wk, mode_sign):
 @njit(cache=True)
 def assembly_sign(lk, wk):
     """Sign of det Phi_lambda at the configuration ``wk`` is posed at (1 with no loop)."""
+    lk, wk = views(lk), views(wk)
     L2 = lk.lam_idx.shape[0]
     if L2 == 0:
         return 1.0
@@ -236,6 +238,7 @@ def derivatives(lk, wk, second=True):
 
     Returns False where Phi_lambda is singular (a fold of the linkage).
     """
+    lk, wk = views(lk), views(wk)
     n, L2 = lk.psi_idx.shape[0], lk.lam_idx.shape[0]
     wk.E[:, :] = 0.0
     wk.Q2[:, :, :] = 0.0
@@ -281,12 +284,14 @@ def configure(lk, wk, psi, mode_sign, second=True):
 
     Returns False outside the workspace of the assembly mode ``mode_sign``.
     """
+    lr, wr = as_ref(lk), as_ref(wk)  # passed on to the kernels called below
+    lk, wk = views(lr), views(wr)
     _predict_lambda(lk, wk, psi)
     for a in range(psi.shape[0]):
         wk.q[lk.psi_idx[a]] = psi[a]
-    if not close_loops(lk, wk, mode_sign):
+    if not close_loops(lr, wr, mode_sign):
         return False
-    return derivatives(lk, wk, second)
+    return derivatives(lr, wr, second)
 
 
 @njit(cache=True, inline='always')

@@ -34,7 +34,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .arrays import STICK, V_CUR, V_GUESS, V_STEP, V_T, V_TRIAL, borrowed
+from .arrays import STICK, V_CUR, V_GUESS, V_STEP, V_T, V_TRIAL, as_ref, views
 from .kinematics import configure, solve_in_place, world_point
 from .statics import contact_axes, line_depth, release_value, statics_into, transmission_into
 
@@ -77,18 +77,22 @@ def _restore(wk, slot):
 @njit(cache=True)
 def evaluate(lk, wk, psi, u, mode):
     """Configure at psi and fill S, K_M; returns (ok, |S|_inf [N*m])."""
-    if not configure(lk, wk, psi, mode):
+    lr, wr = as_ref(lk), as_ref(wk)  # passed on to the kernels called below
+    lk, wk = views(lr), views(wr)
+    if not configure(lr, wr, psi, mode):
         return False, math.inf
-    statics_into(lk, wk, u, True)
+    statics_into(lr, wr, u, True)
     return True, _max_abs(wk.S)
 
 
 @njit(cache=True)
 def residual_at(lk, wk, psi, u, mode):
     """Configure at psi and fill S only (K_M is left as it was); returns (ok, |S|_inf)."""
-    if not configure(lk, wk, psi, mode, False):
+    lr, wr = as_ref(lk), as_ref(wk)  # passed on to the kernels called below
+    lk, wk = views(lr), views(wr)
+    if not configure(lr, wr, psi, mode, False):
         return False, math.inf
-    statics_into(lk, wk, u, False)
+    statics_into(lr, wr, u, False)
     return True, _max_abs(wk.S)
 
 
@@ -117,11 +121,13 @@ def newton(lk, wk, psi, u, mode):
     (the last step is the polishing one: evaluating K_M there again would cost a
     second derivative pass per point for a matrix only the predictor uses).
     """
+    lr, wr = as_ref(lk), as_ref(wk)  # passed on to the kernels called below
+    lk, wk = views(lr), views(wr)
     n = psi.shape[0]
     tol = RESIDUAL_TOL * lk.scale[1]
     d, trial = wk.vec[V_STEP], wk.vec[V_TRIAL]
     _keep(wk, 0)
-    ok, norm = evaluate(lk, wk, psi, u, mode)
+    ok, norm = evaluate(lr, wr, psi, u, mode)
     if not ok:
         _restore(wk, 0)
         return OUT_OF_WORKSPACE, 0, math.inf
@@ -139,9 +145,9 @@ def newton(lk, wk, psi, u, mode):
             for i in range(n):
                 trial[i] = psi[i] + step * d[i]
             if converged:
-                ok, new_norm = residual_at(lk, wk, trial, u, mode)
+                ok, new_norm = residual_at(lr, wr, trial, u, mode)
             else:
-                ok, new_norm = evaluate(lk, wk, trial, u, mode)
+                ok, new_norm = evaluate(lr, wr, trial, u, mode)
             if ok and (new_norm < norm or new_norm <= tol):
                 accepted = True
                 break
@@ -150,7 +156,7 @@ def newton(lk, wk, psi, u, mode):
                 break  # the polishing step would not lower |S|: keep the solution
             step *= 0.5
         if not accepted:
-            ok, _ = evaluate(lk, wk, psi, u, mode)
+            ok, _ = evaluate(lr, wr, psi, u, mode)
             if converged or _max_abs(d) <= STEP_FLOOR:
                 # |S| at its round-off floor: large contact forces can hold it above the
                 # tolerance while the Newton step is already below 1e-13 rad.
@@ -166,11 +172,13 @@ def newton(lk, wk, psi, u, mode):
 @njit(cache=True)
 def _predict(lk, wk, psi_from, du, out):
     """out = psi_from + T du with the K_M ``wk`` holds (falls back to psi_from)."""
+    lr, wr = as_ref(lk), as_ref(wk)  # passed on to the kernels called below
+    lk, wk = views(lr), views(wr)
     n = out.shape[0]
     T = wk.vec[V_T]
     for i in range(n):
         out[i] = psi_from[i]
-    if du != 0.0 and transmission_into(lk, wk, T):
+    if du != 0.0 and transmission_into(lr, wr, T):
         finite = True
         for i in range(n):
             finite = finite and math.isfinite(T[i])
@@ -187,6 +195,8 @@ def solve_from(lk, wk, psi_from, u_from, u_to, mode, psi_out, have_K):
     then psi_from itself, then equal sub-steps (up to 4096). Returns
     (status, iterations); on OK ``wk`` holds the solution.
     """
+    lr, wr = as_ref(lk), as_ref(wk)  # passed on to the kernels called below
+    lk, wk = views(lr), views(wr)
     n = psi_from.shape[0]
     guess = wk.vec[V_GUESS]
     total = 0
@@ -195,15 +205,15 @@ def solve_from(lk, wk, psi_from, u_from, u_to, mode, psi_out, have_K):
     for kind in range(2):
         if kind == 0:
             if not have_K:
-                ok, _ = evaluate(lk, wk, psi_from, u_from, mode)
+                ok, _ = evaluate(lr, wr, psi_from, u_from, mode)
                 if not ok:
                     continue
-            _predict(lk, wk, psi_from, u_to - u_from, guess)
+            _predict(lr, wr, psi_from, u_to - u_from, guess)
         else:
             _restore(wk, 1)
             for i in range(n):
                 guess[i] = psi_from[i]
-        status, it, _ = newton(lk, wk, guess, u_to, mode)
+        status, it, _ = newton(lr, wr, guess, u_to, mode)
         total += it
         if status == OK:
             psi_out[:] = guess
@@ -214,15 +224,15 @@ def solve_from(lk, wk, psi_from, u_from, u_to, mode, psi_out, have_K):
         _restore(wk, 1)
         for i in range(n):
             cur[i] = psi_from[i]
-        ok, _ = evaluate(lk, wk, cur, u_from, mode)
+        ok, _ = evaluate(lr, wr, cur, u_from, mode)
         good = ok
         for j in range(1, parts + 1):
             if not good:
                 break
             u_prev = u_from + (u_to - u_from) * (j - 1) / parts
             u_next = u_from + (u_to - u_from) * j / parts
-            _predict(lk, wk, cur, u_next - u_prev, guess)
-            status, it, _ = newton(lk, wk, guess, u_next, mode)
+            _predict(lr, wr, cur, u_next - u_prev, guess)
+            status, it, _ = newton(lr, wr, guess, u_next, mode)
             total += it
             if status != OK:
                 good = False
@@ -253,6 +263,7 @@ def _foot_on_segment(lk, wk, c):
 
 @njit(cache=True)
 def event_values_into(lk, wk, out):
+    lk, wk = views(lk), views(wk)
     for c in range(out.shape[0]):
         out[c] = event_value(lk, wk, c)
 
@@ -261,6 +272,7 @@ def event_values_into(lk, wk, out):
 def switch_contact(lk, wk, c):
     """Establish or release contact c at the configuration ``wk`` holds; a stick
     contact freezes its material point (module docstring)."""
+    lk, wk = views(lk), views(wk)
     if wk.state[c] != 0:
         wk.state[c] = 0
         return
@@ -278,22 +290,25 @@ def let_go(lk, wk, c, psi, u, mode):
     its stiffness is lowered to 0 in LET_GO_STEPS steps, each equilibrium continuing
     the last, then the contact is released. Returns the status; psi is the new
     equilibrium at u (``wk`` holds it)."""
+    lr, wr = as_ref(lk), as_ref(wk)  # passed on to the kernels called below
+    lk, wk = views(lr), views(wr)
     status = OK
     wk.state[c] = 1
     for j in range(1, LET_GO_STEPS + 1):
         wk.k_scale[c] = 1.0 - j / LET_GO_STEPS
-        status, _, _ = newton(lk, wk, psi, u, mode)
+        status, _, _ = newton(lr, wr, psi, u, mode)
         if status != OK:
             break
     wk.state[c] = 0
     wk.k_scale[c] = 1.0
     if status == OK:
-        status, _, _ = newton(lk, wk, psi, u, mode)
+        status, _, _ = newton(lr, wr, psi, u, mode)
     return status
 
 
 @njit(cache=True)
 def state_mask(wk):
+    wk = views(wk)
     m = 0
     for c in range(wk.state.shape[0]):
         if wk.state[c] != 0:
@@ -309,12 +324,14 @@ def locate_event(lk, wk, c, u_a, psi_a, u_b, psi_b, mode, tol, psi_out):
     at (psi_a, u_a). Returns (status, u*, iterations); on OK ``wk`` holds the
     equilibrium at u*.
     """
+    lr, wr = as_ref(lk), as_ref(wk)  # passed on to the kernels called below
+    lk, wk = views(lr), views(wr)
     n = psi_a.shape[0]
     pa, pb, pc = psi_a.copy(), psi_b.copy(), np.empty(n)
     qa, qb = wk.q_keep[2].copy(), wk.q.copy()
     fb = event_value(lk, wk, c)
     wk.q[:] = qa
-    evaluate(lk, wk, pa, u_a, mode)
+    evaluate(lr, wr, pa, u_a, mode)
     fa = event_value(lk, wk, c)
     a, b = u_a, u_b
     iters = 0
@@ -327,12 +344,12 @@ def locate_event(lk, wk, c, u_a, psi_a, u_b, psi_b, mode, tol, psi_out):
         # Continue from the bracket end closest to x, its lambda restored first.
         if abs(x - b) < abs(x - a):
             wk.q[:] = qb
-            evaluate(lk, wk, pb, b, mode)
-            status, it = solve_from(lk, wk, pb, b, x, mode, pc, True)
+            evaluate(lr, wr, pb, b, mode)
+            status, it = solve_from(lr, wr, pb, b, x, mode, pc, True)
         else:
             wk.q[:] = qa
-            evaluate(lk, wk, pa, a, mode)
-            status, it = solve_from(lk, wk, pa, a, x, mode, pc, True)
+            evaluate(lr, wr, pa, a, mode)
+            status, it = solve_from(lr, wr, pa, a, x, mode, pc, True)
         iters += it
         if status != OK:
             return status, x, iters
@@ -347,18 +364,20 @@ def locate_event(lk, wk, c, u_a, psi_a, u_b, psi_b, mode, tol, psi_out):
         pb[:] = pc
         qb[:] = wk.q
     wk.q[:] = qb
-    evaluate(lk, wk, pb, b, mode)
+    evaluate(lr, wr, pb, b, mode)
     psi_out[:] = pb
     return OK, b, iters
 
 
 @njit(cache=True)
 def _write_row(lk, wk, out, row, u, is_event, iters, res):
+    lr, wr = as_ref(lk), as_ref(wk)  # passed on to the kernels called below
+    lk, wk = views(lr), views(wr)
     if row >= out.shape[0]:
         return
     m, C = wk.q.shape[0], wk.state.shape[0]
     out[row, R_U], out[row, R_EVENT], out[row, R_ITER], out[row, R_RES] = u, is_event, iters, res
-    out[row, R_STATE] = state_mask(wk)
+    out[row, R_STATE] = state_mask(wr)
     for k in range(m):
         out[row, R_Q + k] = wk.q[k]
     for c in range(C):
@@ -376,24 +395,23 @@ def sweep(lk, wk, us, psi_start, u_unloaded, mode, exact, out):
     it needs len(us) + rows for the events). Returns (rows, status, index of
     the failing grid point or -1, command of the failure).
     """
-    # Borrowed (``core.model.statics.borrowed``): every compiled call below would
-    # otherwise inc- and decref each of the linkage's and the work's arrays.
-    lk, wk = borrowed(lk), borrowed(wk)
+    lr, wr = as_ref(lk), as_ref(wk)  # passed on to the kernels called below
+    lk, wk = views(lr), views(wr)
     n, C = psi_start.shape[0], wk.state.shape[0]
     span = abs(us[-1] - us[0]) if us.shape[0] > 1 else max(abs(us[0]), 1.0)
     tol = EVENT_TOL * span
     min_step = MIN_SUBSTEP * span
     prev, psi, ev, ev_first = psi_start.copy(), np.empty(n), np.empty(n), np.empty(n)
     g_prev, g_new, g_before = np.empty(C), np.empty(C), np.empty(C)
-    status, it, _ = newton(lk, wk, prev, u_unloaded, mode)
+    status, it, _ = newton(lr, wr, prev, u_unloaded, mode)
     if status != OK:
         prev[:] = psi_start
-        if not configure(lk, wk, prev, mode):
+        if not configure(lr, wr, prev, mode):
             return 0, OUT_OF_WORKSPACE, 0, us[0]
     have_K = status == OK
     _keep(wk, 2)
     u_prev = u_unloaded
-    event_values_into(lk, wk, g_prev)
+    event_values_into(lr, wr, g_prev)
     g_before[:] = g_prev
     row = 0
     for k in range(us.shape[0]):
@@ -402,19 +420,19 @@ def sweep(lk, wk, us, psi_start, u_unloaded, mode, exact, out):
             if k > 0:
                 for c in range(C):
                     if g_prev[c] >= 0.0 and g_before[c] < 0.0 and (wk.state[c] != 0 or _foot_on_segment(lk, wk, c)):
-                        switch_contact(lk, wk, c)
+                        switch_contact(lr, wr, c)
                         have_K = False
-            status, iters = solve_from(lk, wk, prev, u_prev, u, mode, psi, have_K)
+            status, iters = solve_from(lr, wr, prev, u_prev, u, mode, psi, have_K)
             if status != OK:
                 return row, status, k, u
             res = _max_abs(wk.S)
             g_before[:] = g_prev
-            event_values_into(lk, wk, g_prev)
+            event_values_into(lr, wr, g_prev)
         else:
             target = u
             events = 0
             while True:
-                status, iters = solve_from(lk, wk, prev, u_prev, target, mode, psi, have_K)
+                status, iters = solve_from(lr, wr, prev, u_prev, target, mode, psi, have_K)
                 if status != OK:
                     if abs(target - u_prev) <= min_step:
                         return row, status, k, (target if k > 0 else u)
@@ -424,7 +442,7 @@ def sweep(lk, wk, us, psi_start, u_unloaded, mode, exact, out):
                     continue
                 have_K = True
                 res = _max_abs(wk.S)
-                event_values_into(lk, wk, g_new)
+                event_values_into(lr, wr, g_new)
                 first, first_u = -1, 0.0
                 located = False
                 _keep(wk, 3)  # q of the step's solution, restored before each location
@@ -432,8 +450,8 @@ def sweep(lk, wk, us, psi_start, u_unloaded, mode, exact, out):
                     if g_prev[c] < 0.0 and g_new[c] >= 0.0:
                         located = True
                         _restore(wk, 3)
-                        evaluate(lk, wk, psi, target, mode)
-                        status, u_c, it_c = locate_event(lk, wk, c, u_prev, prev, target, psi, mode, tol, ev)
+                        evaluate(lr, wr, psi, target, mode)
+                        status, u_c, it_c = locate_event(lr, wr, c, u_prev, prev, target, psi, mode, tol, ev)
                         if status != OK:
                             return row, status, k, u_c
                         if wk.state[c] == 0 and not _foot_on_segment(lk, wk, c):
@@ -445,7 +463,7 @@ def sweep(lk, wk, us, psi_start, u_unloaded, mode, exact, out):
                 if first < 0:
                     if located:  # wk holds a located event's equilibrium: back to the step's
                         _restore(wk, 3)
-                        evaluate(lk, wk, psi, target, mode)
+                        evaluate(lr, wr, psi, target, mode)
                     g_prev[:] = g_new
                     if target == u:
                         break
@@ -460,21 +478,21 @@ def sweep(lk, wk, us, psi_start, u_unloaded, mode, exact, out):
                 u_e = first_u
                 ev[:] = ev_first
                 _restore(wk, 4)
-                evaluate(lk, wk, ev, u_e, mode)
+                evaluate(lr, wr, ev, u_e, mode)
                 # The event row is the equilibrium reached, in the state after the switch.
                 # A stick contact released with a tangential force left is no equilibrium
                 # of the new state: the path snaps from there, so |S| is the old state's.
                 res_e = _max_abs(wk.S)
                 released = wk.state[first] != 0
-                switch_contact(lk, wk, first)
-                evaluate(lk, wk, ev, u_e, mode)
-                _write_row(lk, wk, out, row, u_e, 1.0, it, res_e)
+                switch_contact(lr, wr, first)
+                evaluate(lr, wr, ev, u_e, mode)
+                _write_row(lr, wr, out, row, u_e, 1.0, it, res_e)
                 row += 1
                 if released and lk.ct_model[first] == STICK:
-                    status = let_go(lk, wk, first, ev, u_e, mode)
+                    status = let_go(lr, wr, first, ev, u_e, mode)
                     if status != OK:
                         return row, status, k, u_e
-                event_values_into(lk, wk, g_prev)
+                event_values_into(lr, wr, g_prev)
                 if released:
                     # Reached again only once its line has first left the object point
                     # (after a snap the phalanx may lie past it, without contact).
@@ -483,7 +501,7 @@ def sweep(lk, wk, us, psi_start, u_unloaded, mode, exact, out):
                 _keep(wk, 2)
                 u_prev = u_e
                 target = u
-        _write_row(lk, wk, out, row, u, 0.0, iters, res)
+        _write_row(lr, wr, out, row, u, 0.0, iters, res)
         row += 1
         prev[:] = psi
         _keep(wk, 2)

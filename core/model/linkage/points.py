@@ -16,7 +16,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .arrays import PRISMATIC, ROTARY, borrowed, new_work
+from .arrays import PRISMATIC, ROTARY, as_ref, new_work, views
 from .kinematics import configure
 from .ksm import R_Q, R_STATE, R_U
 from .statics import (contact_force, contact_point, joint_angle, line_depth, spring_length,
@@ -40,7 +40,8 @@ def evaluate(lk, rows: np.ndarray, mode_sign: float) -> np.ndarray:
 
 @njit(cache=True)
 def _evaluate(lk, wk, rows, mode, out):
-    lk, wk = borrowed(lk), borrowed(wk)
+    lr, wr = as_ref(lk), as_ref(wk)  # passed on to the kernels called below
+    lk, wk = views(lr), views(wr)
     m, n, C = lk.tj_parent.shape[0], lk.psi_idx.shape[0], lk.ct_body.shape[0]
     L, F = lk.cut_a.shape[0], lk.phalanx.shape[0]
     psi, T = np.empty(n), np.empty(n)
@@ -54,11 +55,11 @@ def _evaluate(lk, wk, rows, mode, out):
             wk.state[c] = (mask >> c) & 1
             wk.contact_pt[c, 0] = rows[r, R_Q + m + 2 * c]
             wk.contact_pt[c, 1] = rows[r, R_Q + m + 2 * c + 1]
-        if not configure(lk, wk, psi, mode):
+        if not configure(lr, wr, psi, mode):
             continue
         u = rows[r, R_U]
         col = 0
-        out[r, col] = statics_into(lk, wk, u, True)
+        out[r, col] = statics_into(lr, wr, u, True)
         col += 1
         kind, idx = lk.act_kind[0], lk.act_index[0]
         if kind == PRISMATIC:
@@ -87,7 +88,7 @@ def _evaluate(lk, wk, rows, mode, out):
         for a in range(n):
             out[r, col + a] = wk.S[a]
         col += n
-        if transmission_into(lk, wk, T):
+        if transmission_into(lr, wr, T):
             for a in range(n):
                 out[r, col + a] = T[a]
         col += n

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .arrays import borrowed
+from .arrays import as_ref, views
 from .kinematics import configure
 from .ksm import (OK, OUT_OF_WORKSPACE, NOT_CONVERGED, _foot_on_segment, _write_row,
                   event_values_into, switch_contact)
@@ -21,21 +21,23 @@ from .statics import statics_into, transmission_into
 @njit(cache=True)
 def paper_step(lk, wk, psi, u, du, mode, T, g_before, g_after):
     """One QSM step in place from the configuration ``wk`` holds at psi; returns a status."""
-    statics_into(lk, wk, u, True)
-    if not transmission_into(lk, wk, T):
+    lr, wr = as_ref(lk), as_ref(wk)  # passed on to the kernels called below
+    lk, wk = views(lr), views(wr)
+    statics_into(lr, wr, u, True)
+    if not transmission_into(lr, wr, T):
         return NOT_CONVERGED
     for i in range(psi.shape[0]):
         psi[i] += T[i] * du
-    if not configure(lk, wk, psi, mode):
+    if not configure(lr, wr, psi, mode):
         return OUT_OF_WORKSPACE
-    event_values_into(lk, wk, g_after)
+    event_values_into(lr, wr, g_after)
     switched = False
     for c in range(g_after.shape[0]):
         if g_before[c] < 0.0 and g_after[c] >= 0.0 and (wk.state[c] != 0 or _foot_on_segment(lk, wk, c)):
-            switch_contact(lk, wk, c)
+            switch_contact(lr, wr, c)
             switched = True
     if switched:
-        event_values_into(lk, wk, g_after)
+        event_values_into(lr, wr, g_after)
     g_before[:] = g_after
     return OK
 
@@ -44,17 +46,18 @@ def paper_step(lk, wk, psi, u, du, mode, T, g_before, g_after):
 def sweep(lk, wk, us, psi_start, mode, out):
     """Paper QSM along ``us`` from the equilibrium psi_start at us[0] (``wk`` holds its
     contact states and closure). One row per grid point; returns (rows, status, index)."""
-    lk, wk = borrowed(lk), borrowed(wk)  # see ``ksm.sweep``
+    lr, wr = as_ref(lk), as_ref(wk)  # passed on to the kernels called below
+    lk, wk = views(lr), views(wr)
     n, C = psi_start.shape[0], wk.state.shape[0]
     psi, T = psi_start.copy(), np.empty(n)
     g_before, g_after = np.empty(C), np.empty(C)
-    if not configure(lk, wk, psi, mode):
+    if not configure(lr, wr, psi, mode):
         return 0, OUT_OF_WORKSPACE, 0
-    event_values_into(lk, wk, g_before)
-    _write_row(lk, wk, out, 0, us[0], 0.0, 0.0, 0.0)
+    event_values_into(lr, wr, g_before)
+    _write_row(lr, wr, out, 0, us[0], 0.0, 0.0, 0.0)
     for k in range(1, us.shape[0]):
-        status = paper_step(lk, wk, psi, us[k - 1], us[k] - us[k - 1], mode, T, g_before, g_after)
+        status = paper_step(lr, wr, psi, us[k - 1], us[k] - us[k - 1], mode, T, g_before, g_after)
         if status != OK:
             return k, status, k
-        _write_row(lk, wk, out, k, us[k], 0.0, 0.0, 0.0)
+        _write_row(lr, wr, out, k, us[k], 0.0, 0.0, 0.0)
     return us.shape[0], OK, -1

@@ -28,7 +28,7 @@ import math
 
 from numba import njit
 
-from .arrays import FRICTIONLESS, PRISMATIC, ROTARY, TORQUE, V_RHS, V_TERM_A, V_TERM_B, V_TERM_C
+from .arrays import FRICTIONLESS, PRISMATIC, ROTARY, TORQUE, V_RHS, V_TERM_A, V_TERM_B, V_TERM_C, views
 from .kinematics import point_curvature, point_rate, solve_in_place, world_point
 
 
@@ -257,6 +257,7 @@ def statics_into(lk, wk, command, want_K):
     """S(psi, u) into ``wk.S`` and, with ``want_K``, K_M into ``wk.K`` at the configuration
     ``kinematics.configure`` left in ``wk`` (contact states in ``wk.state``), for the
     command u (rho0 [m], the motor angle [rad] or torque [N*m]). Returns V [J]."""
+    lk, wk = views(lk), views(wk)
     wk.S[:] = 0.0
     if want_K:
         wk.K[:, :] = 0.0
@@ -315,6 +316,7 @@ def transmission_into(lk, wk, out):
     """T = K_M^-1 K*_0 [rad per unit command] (Eq. 11) into ``out`` from the K_M in ``wk.K``.
 
     Returns False where K_M is singular."""
+    lk, wk = views(lk), views(wk)
     n = lk.psi_idx.shape[0]
     A = wk.mat[1]
     rhs = wk.vec[V_RHS]
