@@ -24,6 +24,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 
 # Actuator kinds (``Linkage.act_kind``).
 PRISMATIC, ROTARY, TORQUE = 0, 1, 2
@@ -169,6 +170,17 @@ def new_work(lk: Linkage) -> Work:
 
 def _identity(x):
     return x
+
+
+@njit(cache=True, inline='always')
+def flag(value):
+    """The bool ``value`` typed as a plain bool, not as the literal True or False.
+
+    Numba compiles a kernel once more for each literal it is called with: f(True),
+    f(False) and f(x > 0) are three compilations of f. A kernel called with
+    ``flag(True)`` and ``flag(False)`` is compiled once.
+    """
+    return value == True  # noqa: E712 (the comparison is what drops the literal type)
 
 
 def _references():

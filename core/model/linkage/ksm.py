@@ -34,7 +34,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .arrays import STICK, V_CUR, V_GUESS, V_STEP, V_T, V_TRIAL, as_ref, views
+from .arrays import STICK, V_CUR, V_GUESS, V_STEP, V_T, V_TRIAL, as_ref, flag, views
 from .kinematics import configure, solve_in_place, world_point
 from .statics import contact_axes, line_depth, release_value, statics_into, transmission_into
 
@@ -79,9 +79,9 @@ def evaluate(lk, wk, psi, u, mode):
     """Configure at psi and fill S, K_M; returns (ok, |S|_inf [N*m])."""
     lr, wr = as_ref(lk), as_ref(wk)  # passed on to the kernels called below
     lk, wk = views(lr), views(wr)
-    if not configure(lr, wr, psi, mode):
+    if not configure(lr, wr, psi, mode, flag(True)):
         return False, math.inf
-    statics_into(lr, wr, u, True)
+    statics_into(lr, wr, u, flag(True))
     return True, _max_abs(wk.S)
 
 
@@ -90,9 +90,9 @@ def residual_at(lk, wk, psi, u, mode):
     """Configure at psi and fill S only (K_M is left as it was); returns (ok, |S|_inf)."""
     lr, wr = as_ref(lk), as_ref(wk)  # passed on to the kernels called below
     lk, wk = views(lr), views(wr)
-    if not configure(lr, wr, psi, mode, False):
+    if not configure(lr, wr, psi, mode, flag(False)):
         return False, math.inf
-    statics_into(lr, wr, u, False)
+    statics_into(lr, wr, u, flag(False))
     return True, _max_abs(wk.S)
 
 
@@ -345,11 +345,11 @@ def locate_event(lk, wk, c, u_a, psi_a, u_b, psi_b, mode, tol, psi_out):
         if abs(x - b) < abs(x - a):
             wk.q[:] = qb
             evaluate(lr, wr, pb, b, mode)
-            status, it = solve_from(lr, wr, pb, b, x, mode, pc, True)
+            status, it = solve_from(lr, wr, pb, b, x, mode, pc, flag(True))
         else:
             wk.q[:] = qa
             evaluate(lr, wr, pa, a, mode)
-            status, it = solve_from(lr, wr, pa, a, x, mode, pc, True)
+            status, it = solve_from(lr, wr, pa, a, x, mode, pc, flag(True))
         iters += it
         if status != OK:
             return status, x, iters
@@ -406,14 +406,14 @@ def sweep(lk, wk, us, psi_start, u_unloaded, mode, exact, out):
     status, it, _ = newton(lr, wr, prev, u_unloaded, mode)
     if status != OK:
         prev[:] = psi_start
-        if not configure(lr, wr, prev, mode):
+        if not configure(lr, wr, prev, mode, flag(True)):
             return 0, OUT_OF_WORKSPACE, 0, us[0]
     have_K = status == OK
     _keep(wk, 2)
     u_prev = u_unloaded
     event_values_into(lr, wr, g_prev)
     g_before[:] = g_prev
-    row = 0
+    row = int(0)  # a plain int64, as ``first`` below
     for k in range(us.shape[0]):
         u = us[k]
         if not exact:
@@ -443,7 +443,7 @@ def sweep(lk, wk, us, psi_start, u_unloaded, mode, exact, out):
                 have_K = True
                 res = _max_abs(wk.S)
                 event_values_into(lr, wr, g_new)
-                first, first_u = -1, 0.0
+                first, first_u = int(-1), 0.0  # int(): a plain int64 (a literal -1 would compile the callees again)
                 located = False
                 _keep(wk, 3)  # q of the step's solution, restored before each location
                 for c in range(C):
@@ -486,7 +486,7 @@ def sweep(lk, wk, us, psi_start, u_unloaded, mode, exact, out):
                 released = wk.state[first] != 0
                 switch_contact(lr, wr, first)
                 evaluate(lr, wr, ev, u_e, mode)
-                _write_row(lr, wr, out, row, u_e, 1.0, it, res_e)
+                _write_row(lr, wr, out, row, u_e, 1.0, float(it), res_e)
                 row += 1
                 if released and lk.ct_model[first] == STICK:
                     status = let_go(lr, wr, first, ev, u_e, mode)
@@ -501,7 +501,7 @@ def sweep(lk, wk, us, psi_start, u_unloaded, mode, exact, out):
                 _keep(wk, 2)
                 u_prev = u_e
                 target = u
-        _write_row(lr, wr, out, row, u, 0.0, iters, res)
+        _write_row(lr, wr, out, row, u, 0.0, float(iters), res)
         row += 1
         prev[:] = psi
         _keep(wk, 2)

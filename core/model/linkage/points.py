@@ -16,7 +16,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .arrays import PRISMATIC, ROTARY, as_ref, new_work, views
+from .arrays import PRISMATIC, ROTARY, as_ref, flag, new_work, views
 from .kinematics import configure
 from .ksm import R_Q, R_STATE, R_U
 from .statics import (contact_force, contact_point, joint_angle, line_depth, spring_length,
@@ -55,11 +55,11 @@ def _evaluate(lk, wk, rows, mode, out):
             wk.state[c] = (mask >> c) & 1
             wk.contact_pt[c, 0] = rows[r, R_Q + m + 2 * c]
             wk.contact_pt[c, 1] = rows[r, R_Q + m + 2 * c + 1]
-        if not configure(lr, wr, psi, mode):
+        if not configure(lr, wr, psi, mode, flag(True)):
             continue
         u = rows[r, R_U]
         col = 0
-        out[r, col] = statics_into(lr, wr, u, True)
+        out[r, col] = statics_into(lr, wr, u, flag(True))
         col += 1
         kind, idx = lk.act_kind[0], lk.act_index[0]
         if kind == PRISMATIC:

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .arrays import as_ref, views
+from .arrays import as_ref, flag, views
 from .kinematics import configure
 from .ksm import (OK, OUT_OF_WORKSPACE, NOT_CONVERGED, _foot_on_segment, _write_row,
                   event_values_into, switch_contact)
@@ -23,12 +23,12 @@ def paper_step(lk, wk, psi, u, du, mode, T, g_before, g_after):
     """One QSM step in place from the configuration ``wk`` holds at psi; returns a status."""
     lr, wr = as_ref(lk), as_ref(wk)  # passed on to the kernels called below
     lk, wk = views(lr), views(wr)
-    statics_into(lr, wr, u, True)
+    statics_into(lr, wr, u, flag(True))
     if not transmission_into(lr, wr, T):
         return NOT_CONVERGED
     for i in range(psi.shape[0]):
         psi[i] += T[i] * du
-    if not configure(lr, wr, psi, mode):
+    if not configure(lr, wr, psi, mode, flag(True)):
         return OUT_OF_WORKSPACE
     event_values_into(lr, wr, g_after)
     switched = False
@@ -51,13 +51,13 @@ def sweep(lk, wk, us, psi_start, mode, out):
     n, C = psi_start.shape[0], wk.state.shape[0]
     psi, T = psi_start.copy(), np.empty(n)
     g_before, g_after = np.empty(C), np.empty(C)
-    if not configure(lr, wr, psi, mode):
+    if not configure(lr, wr, psi, mode, flag(True)):
         return 0, OUT_OF_WORKSPACE, 0
     event_values_into(lr, wr, g_before)
-    _write_row(lr, wr, out, 0, us[0], 0.0, 0.0, 0.0)
-    for k in range(1, us.shape[0]):
-        status = paper_step(lr, wr, psi, us[k - 1], us[k] - us[k - 1], mode, T, g_before, g_after)
-        if status != OK:
-            return k, status, k
+    for k in range(us.shape[0]):
+        if k > 0:
+            status = paper_step(lr, wr, psi, us[k - 1], us[k] - us[k - 1], mode, T, g_before, g_after)
+            if status != OK:
+                return k, status, k
         _write_row(lr, wr, out, k, us[k], 0.0, 0.0, 0.0)
     return us.shape[0], OK, -1
