@@ -295,22 +295,32 @@ def configure(lk, wk, psi, mode_sign, second=True):
 
 
 @njit(cache=True, inline='always')
+def _lambda_change(wk, j, d):
+    """G_j d + 1/2 d^T (d2 lambda_j / d psi2) d: the second-order change of q_j [rad] for
+    the psi change d, from ``wk.E`` and ``wk.Q2`` (Q2 is zero after first derivatives only)."""
+    n = d.shape[0]
+    dl = 0.0
+    for a in range(n):
+        curv = 0.0
+        for b in range(n):
+            curv += wk.Q2[j, a, b] * d[b]
+        dl += (wk.E[j, a] + 0.5 * curv) * d[a]
+    return dl
+
+
+@njit(cache=True, inline='always')
 def _predict_lambda(lk, wk, psi):
-    """lambda += G (psi - psi_now), G from ``wk.E``: the start of loop closure, within
-    O(|d psi|^2) of the solution, so that it usually closes in one Newton iteration.
+    """lambda += G (psi - psi_now) + 1/2 (psi - psi_now)^T d2 lambda/d psi2 (psi - psi_now),
+    from ``wk.E`` and ``wk.Q2``: the start of loop closure, within O(|d psi|^3) of the
+    solution, so that it usually closes in one Newton iteration.
     Skipped where E is not finite or the change is large (E from another pose)."""
     n, L2 = psi.shape[0], lk.lam_idx.shape[0]
     d = wk.vec[V_DPSI]
     for a in range(n):
         d[a] = psi[a] - wk.q[lk.psi_idx[a]]
     for k in range(L2):
-        j = lk.lam_idx[k]
-        dl = 0.0
-        for a in range(n):
-            dl += wk.E[j, a] * d[a]
-        if not (abs(dl) < MAX_CLOSURE_STEP):
+        if not (abs(_lambda_change(wk, lk.lam_idx[k], d)) < MAX_CLOSURE_STEP):
             return
     for k in range(L2):
         j = lk.lam_idx[k]
-        for a in range(n):
-            wk.q[j] += wk.E[j, a] * d[a]
+        wk.q[j] += _lambda_change(wk, j, d)
