@@ -205,10 +205,16 @@ def _references():
     from numba.core import cgutils
     from numba.extending import intrinsic
 
-    from core.model.statics import borrowed as borrow
+    from core.model.statics import _unreferenced_view
 
     def _arrays(ty):
         return isinstance(ty, types.BaseTuple) and all(isinstance(t, types.Array) for t in ty)
+
+    def _unreferenced(context, builder, ty, value):
+        # Views whose meminfo is a constant null: LLVM then drops every reference count
+        # numba emits for them, and every field a kernel does not read.
+        return context.make_tuple(builder, ty, [
+            _unreferenced_view(context, builder, t, builder.extract_value(value, i)) for i, t in enumerate(ty)])
 
     @intrinsic
     def as_ref(typingctx, value):
@@ -219,24 +225,21 @@ def _references():
 
         def codegen(context, builder, sig, args):
             model = context.data_model_manager[value]
-            views = context.compile_internal(builder, lambda x: borrow(x), value(value), args)
             slot = cgutils.alloca_once(builder, model.get_data_type())  # in the entry block
-            builder.store(model.as_data(builder, views), slot)
+            builder.store(model.as_data(builder, _unreferenced(context, builder, value, args[0])), slot)
             return slot
         return types.CPointer(value)(value), codegen
 
     @intrinsic
     def views(typingctx, ref):
         if _arrays(ref):
-            def same(context, builder, sig, args):
-                return context.compile_internal(builder, lambda x: borrow(x), ref(ref), args)
-            return ref(ref), same
+            return ref(ref), lambda context, builder, sig, args: _unreferenced(context, builder, ref, args[0])
         if not (isinstance(ref, types.CPointer) and _arrays(ref.dtype)):
             return None
 
         def codegen(context, builder, sig, args):
             model = context.data_model_manager[ref.dtype]
-            return model.from_data(builder, builder.load(args[0]))
+            return _unreferenced(context, builder, ref.dtype, model.from_data(builder, builder.load(args[0])))
         return ref.dtype(ref), codegen
 
     return as_ref, views
