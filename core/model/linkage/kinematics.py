@@ -187,13 +187,11 @@ def assembly_sign(lk, wk):
 
 
 @njit(cache=True, inline='always')
-def _body_rates(lk, wk):
-    """om, mom, om2, mom2 of every body from E and Q2 (module docstring), down the tree."""
+def _first_order_rates(lk, wk):
+    """om and mom of every body from E (module docstring), down the tree."""
     n = lk.psi_idx.shape[0]
     wk.om[0, :] = 0.0
     wk.mom[0, :, :] = 0.0
-    wk.om2[0, :, :] = 0.0
-    wk.mom2[0, :, :, :] = 0.0
     for j in range(lk.tj_parent.shape[0]):
         P, C = lk.tj_parent[j], lk.tj_child[j]
         s = lk.tj_sign[j]
@@ -203,6 +201,18 @@ def _body_rates(lk, wk):
             wk.om[C, a] = wk.om[P, a] + e
             wk.mom[C, a, 0] = wk.mom[P, a, 0] + e * xj
             wk.mom[C, a, 1] = wk.mom[P, a, 1] + e * yj
+
+
+@njit(cache=True, inline='always')
+def _second_order_rates(lk, wk):
+    """om2 and mom2 of every body from E, Q2 and the first-order rates, down the tree."""
+    n = lk.psi_idx.shape[0]
+    wk.om2[0, :, :] = 0.0
+    wk.mom2[0, :, :, :] = 0.0
+    for j in range(lk.tj_parent.shape[0]):
+        P, C = lk.tj_parent[j], lk.tj_child[j]
+        s = lk.tj_sign[j]
+        xj, yj = wk.jpos[j, 0], wk.jpos[j, 1]
         for a in range(n):
             e = s * wk.E[j, a]
             for b in range(n):
@@ -254,8 +264,11 @@ def derivatives(lk, wk, second=True):
         for k in range(L2):
             for a in range(n):
                 wk.E[lk.lam_idx[k], a] = A[k, L2 + a]
-    _body_rates(lk, wk)  # with Q2 = 0: the curvature of Phi at fixed lambda''
-    if L2 == 0 or not second:
+    _first_order_rates(lk, wk)
+    if not second:
+        return True
+    _second_order_rates(lk, wk)  # with Q2 = 0: the curvature of Phi at fixed lambda''
+    if L2 == 0:
         return True
     A = _lambda_system(lk, wk, n * n)
     for c in range(lk.cut_a.shape[0]):
@@ -273,7 +286,7 @@ def derivatives(lk, wk, second=True):
         for a in range(n):
             for b in range(n):
                 wk.Q2[lk.lam_idx[k], a, b] = A[k, L2 + a * n + b]
-    _body_rates(lk, wk)
+    _second_order_rates(lk, wk)
     return True
 
 
