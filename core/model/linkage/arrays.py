@@ -188,13 +188,13 @@ def _references():
 
     Numba passes a NamedTuple of arrays to a compiled callee as every field of every
     array, one argument each: some 500 for a linkage and its work, copied at every
-    call, which costs more than the arithmetic of a loop closure. A kernel that calls
-    others therefore takes ``ref = as_ref(lk)`` (a pointer to the caller's copy, one
-    argument) and reads the fields through ``lk = views(ref)`` (only the fields it
-    uses are loaded). ``as_ref`` of a ref is the ref itself, ``views`` of a NamedTuple
-    its unreferenced views (``core.model.statics.borrowed``), so a kernel takes
-    either. Rule (as for ``borrowed``): a
-    ref lives as long as the function that made it; never return or store one.
+    call. A kernel that calls others therefore makes ``lr = as_ref(lk)`` (a pointer
+    to its copy, one argument) and passes that on; each kernel reads the fields
+    through ``lk = views(lr)`` (LLVM loads only the fields it uses). ``as_ref`` of a
+    ref is the ref itself and ``views`` of a NamedTuple its views, so a kernel takes
+    either, from Python or from another kernel. The views are unreferenced (as
+    ``core.model.statics.borrowed``'s), so the same rule holds: a ref and its views
+    live as long as the function that made the ref; never return or store one.
     As plain Python (NUMBA_DISABLE_JIT) both are the identity.
     """
     from numba import config

@@ -70,9 +70,10 @@ def world_point(lk, wk, b, px, py):
     return wk.origin[b, 0] + c * px - s * py, wk.origin[b, 1] + s * px + c * py
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True)
 def pose(lk, wk):
     """Every body's angle and origin, and every tree joint's position, from ``wk.q``."""
+    lk, wk = views(lk), views(wk)
     wk.theta[0] = 0.0
     wk.cs[0, 0], wk.cs[0, 1] = 1.0, 0.0
     wk.origin[0, 0], wk.origin[0, 1] = 0.0, 0.0
@@ -138,9 +139,10 @@ def close_loops(lk, wk, mode_sign):
     ``wk.phi_q`` filled; False where the loops do not close (outside the
     workspace, or only on another assembly mode).
     """
-    lk, wk = views(lk), views(wk)
+    lr, wr = as_ref(lk), as_ref(wk)  # passed on to the kernels called below
+    lk, wk = views(lr), views(wr)
     L2 = lk.lam_idx.shape[0]
-    pose(lk, wk)
+    pose(lr, wr)
     if L2 == 0:
         return True
     tol = CLOSURE_TOL * lk.scale[0]
@@ -160,7 +162,7 @@ def close_loops(lk, wk, mode_sign):
             # instead of ~1e-12); Phi_q is kept from before it, a change below round-off.
             for k in range(L2):
                 wk.q[lk.lam_idx[k]] += A[k, L2]
-            pose(lk, wk)
+            pose(lr, wr)
             return True
         big = 0.0
         for k in range(L2):
@@ -169,7 +171,7 @@ def close_loops(lk, wk, mode_sign):
             return False
         for k in range(L2):
             wk.q[lk.lam_idx[k]] += A[k, L2]
-        pose(lk, wk)
+        pose(lr, wr)
     return False
 
 

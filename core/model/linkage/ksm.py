@@ -247,9 +247,10 @@ def solve_from(lk, wk, psi_from, u_from, u_to, mode, psi_out, have_K):
     return status, total
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True)
 def event_value(lk, wk, c):
     """g_c (module docstring) at the configuration ``wk`` holds [m]."""
+    lk, wk = views(lk), views(wk)
     if wk.state[c] == 0:
         return line_depth(lk, wk, c)[0]
     return -release_value(lk, wk, c)
@@ -263,9 +264,9 @@ def _foot_on_segment(lk, wk, c):
 
 @njit(cache=True)
 def event_values_into(lk, wk, out):
-    lk, wk = views(lk), views(wk)
+    lr, wr = as_ref(lk), as_ref(wk)  # passed on to the kernels called below
     for c in range(out.shape[0]):
-        out[c] = event_value(lk, wk, c)
+        out[c] = event_value(lr, wr, c)
 
 
 @njit(cache=True)
@@ -329,10 +330,10 @@ def locate_event(lk, wk, c, u_a, psi_a, u_b, psi_b, mode, tol, psi_out):
     n = psi_a.shape[0]
     pa, pb, pc = psi_a.copy(), psi_b.copy(), np.empty(n)
     qa, qb = wk.q_keep[2].copy(), wk.q.copy()
-    fb = event_value(lk, wk, c)
+    fb = event_value(lr, wr, c)
     wk.q[:] = qa
     evaluate(lr, wr, pa, u_a, mode)
-    fa = event_value(lk, wk, c)
+    fa = event_value(lr, wr, c)
     a, b = u_a, u_b
     iters = 0
     for _ in range(200):
@@ -353,7 +354,7 @@ def locate_event(lk, wk, c, u_a, psi_a, u_b, psi_b, mode, tol, psi_out):
         iters += it
         if status != OK:
             return status, x, iters
-        fx = event_value(lk, wk, c)
+        fx = event_value(lr, wr, c)
         if fx * fb < 0.0:
             a, fa = b, fb
             pa[:] = pb

@@ -28,7 +28,8 @@ import math
 
 from numba import njit
 
-from .arrays import FRICTIONLESS, PRISMATIC, ROTARY, TORQUE, V_RHS, V_TERM_A, V_TERM_B, V_TERM_C, views
+from .arrays import (FRICTIONLESS, PRISMATIC, ROTARY, TORQUE, V_RHS, V_TERM_A, V_TERM_B, V_TERM_C,
+                     as_ref, views)
 from .kinematics import point_curvature, point_rate, solve_in_place, world_point
 
 
@@ -43,12 +44,13 @@ def joint_angle(lk, wk, J):
     return a
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True)
 def _add_angle_term(lk, wk, J, force, stiff, want_K):
     """S += force * da_J/dpsi; K += stiff * da da^T + force * d2a_J/dpsi2.
 
     The energy of an angle element is any phi(a); force = phi'(a), stiff = phi''(a).
     """
+    lk, wk = views(lk), views(wk)
     n = lk.psi_idx.shape[0]
     da = wk.vec[V_TERM_A]
     if J < lk.tj_parent.shape[0]:  # a tree joint: W_J picks q_J, so da = E_J, d2a = Q2_J
@@ -257,7 +259,8 @@ def statics_into(lk, wk, command, want_K):
     """S(psi, u) into ``wk.S`` and, with ``want_K``, K_M into ``wk.K`` at the configuration
     ``kinematics.configure`` left in ``wk`` (contact states in ``wk.state``), for the
     command u (rho0 [m], the motor angle [rad] or torque [N*m]). Returns V [J]."""
-    lk, wk = views(lk), views(wk)
+    lr, wr = as_ref(lk), as_ref(wk)  # passed on to the kernels called below
+    lk, wk = views(lr), views(wr)
     wk.S[:] = 0.0
     if want_K:
         wk.K[:, :] = 0.0
@@ -267,15 +270,15 @@ def statics_into(lk, wk, command, want_K):
         if k != 0.0:
             e = joint_angle(lk, wk, J) - lk.rest_joint[J]
             V += 0.5 * k * e * e
-            _add_angle_term(lk, wk, J, k * e, k, want_K)
+            _add_angle_term(lr, wr, J, k * e, k, want_K)
     kind, idx = lk.act_kind[0], lk.act_index[0]
     if kind == ROTARY:
         e = joint_angle(lk, wk, idx) - command
         V += 0.5 * lk.act_k[0] * e * e
-        _add_angle_term(lk, wk, idx, lk.act_k[0] * e, lk.act_k[0], want_K)
+        _add_angle_term(lr, wr, idx, lk.act_k[0] * e, lk.act_k[0], want_K)
     elif kind == TORQUE:
         V -= command * joint_angle(lk, wk, idx)
-        _add_angle_term(lk, wk, idx, -command, 0.0, want_K)
+        _add_angle_term(lr, wr, idx, -command, 0.0, want_K)
     for s in range(lk.sp_k.shape[0]):
         if kind == PRISMATIC and s == idx:
             k, l0 = lk.act_k[0], command
