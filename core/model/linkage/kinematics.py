@@ -89,9 +89,10 @@ def pose(lk, wk):
         wk.origin[C, 1] = y - (s * lk.tj_cpt[j, 0] + c * lk.tj_cpt[j, 1])
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True)
 def closure_residual(lk, wk):
     """Phi = X_A(p_A) - X_B(p_B) of every cut joint into ``wk.phi`` [m]; returns |Phi|_inf."""
+    lk, wk = views(lk), views(wk)
     worst = 0.0
     for c in range(lk.cut_a.shape[0]):
         ax, ay = world_point(lk, wk, lk.cut_a[c], lk.cut_apt[c, 0], lk.cut_apt[c, 1])
@@ -101,9 +102,10 @@ def closure_residual(lk, wk):
     return worst
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True)
 def closure_jacobian(lk, wk):
     """Phi_q = d Phi / d q [m/rad] into ``wk.phi_q``: dX/dq_j = sign_j R90 (X - X_j) on the path."""
+    lk, wk = views(lk), views(wk)
     for c in range(lk.cut_a.shape[0]):
         ax, ay = world_point(lk, wk, lk.cut_a[c], lk.cut_apt[c, 0], lk.cut_apt[c, 1])
         bx, by = world_point(lk, wk, lk.cut_b[c], lk.cut_bpt[c, 0], lk.cut_bpt[c, 1])
@@ -147,10 +149,10 @@ def close_loops(lk, wk, mode_sign):
         return True
     tol = CLOSURE_TOL * lk.scale[0]
     for _ in range(MAX_CLOSURE):
-        worst = closure_residual(lk, wk)
+        worst = closure_residual(lr, wr)
         if not math.isfinite(worst):
             return False
-        closure_jacobian(lk, wk)
+        closure_jacobian(lr, wr)
         A = _lambda_system(lk, wk, 1)
         for i in range(L2):
             A[i, L2] = -wk.phi[i]
@@ -178,19 +180,21 @@ def close_loops(lk, wk, mode_sign):
 @njit(cache=True)
 def assembly_sign(lk, wk):
     """Sign of det Phi_lambda at the configuration ``wk`` is posed at (1 with no loop)."""
-    lk, wk = views(lk), views(wk)
+    lr, wr = as_ref(lk), as_ref(wk)  # passed on to the kernels called below
+    lk, wk = views(lr), views(wr)
     L2 = lk.lam_idx.shape[0]
     if L2 == 0:
         return 1.0
-    closure_jacobian(lk, wk)
+    closure_jacobian(lr, wr)
     A = _lambda_system(lk, wk, 0)
     det = solve_in_place(A, L2, 0)
     return 1.0 if det > 0.0 else (-1.0 if det < 0.0 else 0.0)
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True)
 def _first_order_rates(lk, wk):
     """om and mom of every body from E (module docstring), down the tree."""
+    lk, wk = views(lk), views(wk)
     n = lk.psi_idx.shape[0]
     wk.om[0, :] = 0.0
     wk.mom[0, :, :] = 0.0
@@ -205,9 +209,10 @@ def _first_order_rates(lk, wk):
             wk.mom[C, a, 1] = wk.mom[P, a, 1] + e * yj
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True)
 def _second_order_rates(lk, wk):
     """om2 and mom2 of every body from E, Q2 and the first-order rates, down the tree."""
+    lk, wk = views(lk), views(wk)
     n = lk.psi_idx.shape[0]
     wk.om2[0, :, :] = 0.0
     wk.mom2[0, :, :, :] = 0.0
@@ -250,7 +255,8 @@ def derivatives(lk, wk, second=True):
 
     Returns False where Phi_lambda is singular (a fold of the linkage).
     """
-    lk, wk = views(lk), views(wk)
+    lr, wr = as_ref(lk), as_ref(wk)  # passed on to the kernels called below
+    lk, wk = views(lr), views(wr)
     n, L2 = lk.psi_idx.shape[0], lk.lam_idx.shape[0]
     wk.E[:, :] = 0.0
     wk.Q2[:, :, :] = 0.0
@@ -266,10 +272,10 @@ def derivatives(lk, wk, second=True):
         for k in range(L2):
             for a in range(n):
                 wk.E[lk.lam_idx[k], a] = A[k, L2 + a]
-    _first_order_rates(lk, wk)
+    _first_order_rates(lr, wr)
     if not second:
         return True
-    _second_order_rates(lk, wk)  # with Q2 = 0: the curvature of Phi at fixed lambda''
+    _second_order_rates(lr, wr)  # with Q2 = 0: the curvature of Phi at fixed lambda''
     if L2 == 0:
         return True
     A = _lambda_system(lk, wk, n * n)
@@ -288,7 +294,7 @@ def derivatives(lk, wk, second=True):
         for a in range(n):
             for b in range(n):
                 wk.Q2[lk.lam_idx[k], a, b] = A[k, L2 + a * n + b]
-    _second_order_rates(lk, wk)
+    _second_order_rates(lr, wr)
     return True
 
 

@@ -107,10 +107,11 @@ def spring_rate(lk, wk, s, out):
     return length
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True)
 def _add_spring_term(lk, wk, s, k, free_length, want_K):
     """Energy 1/2 k (l_s - l0)^2 of a point-to-point spring into S and K (Eq. 25 for the
     actuator); returns the energy [J]."""
+    lk, wk = views(lk), views(wk)
     n = lk.psi_idx.shape[0]
     A, B, ax, ay, bx, by = _spring_ends(lk, wk, s)
     dx, dy = ax - bx, ay - by
@@ -195,10 +196,11 @@ def release_value(lk, wk, c):
     return -contact_force(lk, wk, c)[1] / (lk.ct_k[c] * wk.k_scale[c])
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True)
 def _add_stick_term(lk, wk, c, want_K):
     """1/2 k_c |x - x_c|^2: S += k_c J^T (x - x_c) = -J^T f; K += k_c J^T J + k_c (x - x_c) . d2x.
     Returns the energy [J]."""
+    lk, wk = views(lk), views(wk)
     n = lk.psi_idx.shape[0]
     b, k = lk.ct_body[c], lk.ct_k[c] * wk.k_scale[c]
     x, y = world_point(lk, wk, b, wk.contact_pt[c, 0], wk.contact_pt[c, 1])
@@ -218,10 +220,11 @@ def _add_stick_term(lk, wk, c, want_K):
     return 0.5 * k * (ex * ex + ey * ey)
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True)
 def _add_frictionless_term(lk, wk, c, want_K):
     """1/2 k_c delta^2 with delta = n . (X_o - x_c): S += k_c delta d delta; K += k_c (dd dd^T + delta d2 delta).
     Returns the energy [J]."""
+    lk, wk = views(lk), views(wk)
     n = lk.psi_idx.shape[0]
     b, k = lk.ct_body[c], lk.ct_k[c] * wk.k_scale[c]
     tx, ty, nx, ny, ox, oy = contact_axes(lk, wk, c)
@@ -285,21 +288,22 @@ def statics_into(lk, wk, command, want_K):
         else:
             k, l0 = lk.sp_k[s], lk.sp_len0[s]
         if k != 0.0:
-            V += _add_spring_term(lk, wk, s, k, l0, want_K)
+            V += _add_spring_term(lr, wr, s, k, l0, want_K)
     for c in range(lk.ct_body.shape[0]):
         if wk.state[c] == 0:
             continue
         if lk.ct_model[c] == FRICTIONLESS:
-            V += _add_frictionless_term(lk, wk, c, want_K)
+            V += _add_frictionless_term(lr, wr, c, want_K)
         else:
-            V += _add_stick_term(lk, wk, c, want_K)
+            V += _add_stick_term(lr, wr, c, want_K)
     return V
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True)
 def command_stiffness(lk, wk, out):
     """K*_0 = -dS/du into ``out`` (Eq. 8): k_rho H^T [N] for a prismatic actuator,
     k_a da/dpsi [N*m/rad] for a rotary one, da/dpsi [1] for a torque."""
+    lk, wk = views(lk), views(wk)
     kind, idx = lk.act_kind[0], lk.act_index[0]
     n = lk.psi_idx.shape[0]
     if kind == PRISMATIC:
@@ -319,11 +323,12 @@ def transmission_into(lk, wk, out):
     """T = K_M^-1 K*_0 [rad per unit command] (Eq. 11) into ``out`` from the K_M in ``wk.K``.
 
     Returns False where K_M is singular."""
-    lk, wk = views(lk), views(wk)
+    lr, wr = as_ref(lk), as_ref(wk)  # passed on to the kernels called below
+    lk, wk = views(lr), views(wr)
     n = lk.psi_idx.shape[0]
     A = wk.mat[1]
     rhs = wk.vec[V_RHS]
-    command_stiffness(lk, wk, rhs)
+    command_stiffness(lr, wr, rhs)
     for i in range(n):
         for k in range(n):
             A[i, k] = wk.K[i, k]
