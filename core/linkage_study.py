@@ -196,7 +196,8 @@ def diagnose(cfg: LinkageStudyConfig, cl: CompiledLinkage, run: LinkageRun) -> d
     """The design diagnostics of a KSM run: the closing sequence as the order of contact
     events with how each phalanx moved before each, contacts released by a tensile
     force, the smallest compressive force of each contact while established, and the
-    grasp forces at the end of the sweep."""
+    grasp forces at the end of the sweep. Force margins count grid rows only: at a located
+    event the normal force of the contact just made is zero by construction."""
     c = run.columns
     u = c[cfg.command][0]
     state = c["contact_state"][0]
@@ -211,16 +212,22 @@ def diagnose(cfg: LinkageStudyConfig, cl: CompiledLinkage, run: LinkageRun) -> d
                 events.append({"contact": name, "event": kind, cfg.command: float(u[i]),
                                "phalanx_change_rad": moved})
         start = i
-    grasp, margins = {}, {}
+    grasp, margins, where = {}, {}, {}
+    grid = c["is_event"][0] == 0  # at a located event the force of the contact just made is 0
     for k, name in enumerate(cl.names.contacts):
         on = (state >> k & 1).astype(bool)
         f_n = c[f"f_n_{name}"][0]
-        margins[name] = float(np.min(-f_n[on])) if on.any() else None
+        held = on & grid
+        margins[name] = where[name] = None
+        if held.any():
+            i = int(np.flatnonzero(held)[np.argmin(-f_n[held])])
+            margins[name], where[name] = float(-f_n[i]), float(u[i])
         grasp[name] = float(f_n[-1]) if on[-1] else 0.0
     order = [e["contact"] for e in events if e["event"] == "established"]
     return {"closing_order": order, "events": events,
             "released": [e["contact"] for e in events if e["event"] == "released"],
-            "min_compressive_force_N": margins, "grasp_f_n_N": grasp,
+            "min_compressive_force_N": margins, f"min_compressive_force_{cfg.command}": where,
+            "grasp_f_n_N": grasp,
             "rest_gap_m": cl.rest_gap, "coordinates": list(cl.names.coordinates)}
 
 
@@ -233,6 +240,15 @@ def diagnostics_summary(cfg: LinkageStudyConfig, d: dict) -> list[str]:
     else:
         lines.append("no contact over the sweep")
     lines.append("closing order: " + (" -> ".join(d["closing_order"]) or "none"))
+    for e in d["events"]:
+        if e["event"] == "established":
+            moved = ", ".join(f"{b} {math.degrees(v):+.3g} deg" for b, v in e["phalanx_change_rad"].items())
+            lines.append(f"before {e['contact']}: phalanges moved {moved} (since the previous event)")
+    at = d[f"min_compressive_force_{cfg.command}"]
+    margins = ", ".join(f"{k} {v:.4g} N at {format_command(cfg, at[k])}"
+                        for k, v in d["min_compressive_force_N"].items() if v is not None)
+    if margins:
+        lines.append(f"ejection margins (least compressive normal force on the grid while established): {margins}")
     if d["released"]:
         lines.append("released by a tensile normal force (ejection): " + ", ".join(d["released"]))
     grasp = ", ".join(f"{k} {v:.4g} N" for k, v in d["grasp_f_n_N"].items())

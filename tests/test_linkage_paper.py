@@ -100,3 +100,19 @@ def test_stiffness_and_transmission_agree(config, sweeps, m):
         T_ref = transmission(ref[i, 1], ref[i, 2], ref[i, 0], p, state, ref[i, 4])
         np.testing.assert_allclose(K, K_ref, rtol=1e-8, atol=1e-8 * np.abs(K_ref).max())
         np.testing.assert_allclose(T, T_ref, rtol=1e-8, atol=1e-8 * np.abs(T_ref).max())
+
+
+@pytest.mark.parametrize("m", MECHANISMS)
+def test_ejection_margins_agree(config, m):
+    """The linkage check's least compressive normal force per contact (grid rows only, Eq. 22)
+    equals the closed-form diagnostics' min margin, at the same rho0: two independent
+    force computations (Eq. 19 through the generic J, and the closed forms)."""
+    from core import linkage_study
+    from core.diagnostics import diagnose
+
+    d = linkage_study.run_ksm(config, m).diagnostics
+    ref = diagnose(api.ksm_sweep(paper_design(m), config.sweep.grid()), paper_design(m).as_vector())
+    for c in "pq":
+        assert d["min_compressive_force_N"][c] == pytest.approx(getattr(ref, f"min_margin_{c}_N"), abs=1e-9)
+        assert d["min_compressive_force_rho0"][c] == pytest.approx(getattr(ref, f"min_margin_{c}_rho0_m"),
+                                                                   abs=1e-15)
