@@ -22,8 +22,9 @@ from cli.options import config_argument, mechanism_option, output_options, resol
 @output_options
 def command(config, mechanisms, engine, points, out, overwrite):
     """Compare the KSM of a linkage CONFIG with MuJoCo's statics of the exported
-    model at a coarse grid of the command: equilibrium angles, loop gap, K_M
-    (docs/mujoco.md). Writes validate_<mechanism>.parquet.
+    model at a coarse grid of the command, MuJoCo following the sweep on its own
+    (its contact events from its own geometry and forces): angles, contact forces,
+    energy, loop gap, K_M, events (docs/mujoco.md). Writes validate_<mechanism>.parquet.
 
     \b
     Example:
@@ -31,12 +32,13 @@ def command(config, mechanisms, engine, points, out, overwrite):
     """
     mujoco = require_mujoco(f"finger validate --engine {engine}")
     import io
+    import json
 
     import pyarrow as pa
     import pyarrow.parquet as pq
 
     from core.linkage_config import load_linkage_config
-    from core.mjcf_validate import validate
+    from core.mjcf_validate import COMMAND_UNIT, EngineNotConverged, summary, validate
     from core.output import atomic_write_bytes
     from core.studies import StudyInputError
 
@@ -52,20 +54,16 @@ def command(config, mechanisms, engine, points, out, overwrite):
                                   "(use --overwrite to replace it)")
     folder.mkdir(parents=True, exist_ok=True)
     for name in names:
-        cols = validate(mujoco, cfg, name, points)
+        try:
+            cols, events = validate(mujoco, cfg, name, points)
+        except EngineNotConverged as exc:
+            raise click.ClickException(f"{config}: mechanism {name!r}: {exc}") from exc
         table = pa.table(cols).replace_schema_metadata({
             "finger.config": cfg.text, "finger.config_sha256": cfg.sha256, "finger.mechanism": name,
-            "finger.engine": f"mujoco {mujoco.__version__}"})
+            "finger.engine": f"mujoco {mujoco.__version__}", "finger.command": cfg.command,
+            "finger.command_unit": COMMAND_UNIT[cfg.command], "finger.events": json.dumps(events)})
         buf = io.BytesIO()
         pq.write_table(table, buf)
         path = folder / f"validate_{name}.parquet"
         atomic_write_bytes(path, buf.getvalue())
-        n = len(cols[cfg.command])
-        if n == 0:
-            say(f"  {name}: no grid point to compare (every one has a frictionless contact)")
-            continue
-        left = f" ({points - n} with a frictionless contact left out)" if n < points else ""
-        say(f"  {name}: {n} of {points} points{left}; "
-            f"max |q_mujoco - q_ksm| {max(cols['max_abs_dq_rad']):.2e} rad, loop gap "
-            f"{max(cols['loop_gap_m']):.1e} m, max rel |dK_M| {max(cols['max_rel_dK']):.1e} "
-            f"-> {path}")
+        say(f"  {name}: {summary(cols, events)} -> {path}")

@@ -24,12 +24,20 @@ The model is the same compliant linkage, written for an independent engine:
   torque actuator is a ``<motor>`` on that fixed tendon (stiffness 0), its
   ctrl = the torque (keyframe ``export``); its energy -torque * a is not in
   ``mj_energyPos``;
-* an established stick contact is a zero-length spatial tendon spring
-  (stiffness k_c) from a site at the frozen material point of the phalanx to a
-  site on the world at the object point: 1/2 k_c |x - x_c|^2. Object points
-  are world sites. Frictionless contacts are not exported (an established one
-  is refused): their energy 1/2 k_c delta^2 is the distance to a moving line,
-  which no MuJoCo spring measures.
+* every contact is a zero-length spatial tendon spring ``contact.<name>``
+  (stiffness k_c while established, 0 otherwise, so that switching it is a
+  change of ``tendon_stiffness``) from a site ``contact.<name>`` to a world site
+  ``object.<name>`` at the object point. Stick: the site is the frozen
+  material point of the phalanx, so the energy is 1/2 k_c |x - x_c|^2 (Eq. 19).
+  Frictionless: the site rides on a slider body ``slider.<name>``, a child of
+  the phalanx whose ``slide`` joint ``slide.<name>`` (no spring) runs along the
+  phalanx's contact line, qpos = the distance s from the line's origin. The
+  energy 1/2 k_c ((s - s_foot)^2 + delta^2) is least over the free slider at
+  the foot of the object point, where it is the tool's 1/2 k_c delta^2 (delta
+  the depth behind the line) and the force on the phalanx is -k_c delta n,
+  normal to the line: exactly the frictionless contact of the statics. Each
+  contact's line is also marked by sites ``line.<name>.o`` and ``.end`` (the
+  segment's ends) on the phalanx, for an engine-side contact rule.
 
 Everything else is for the engine only: gravity 0, contacts disabled (the
 model has no geoms), small positive masses and joint damping for a fast
@@ -57,10 +65,6 @@ BODY_INERTIA = 1e-7   # [kg*m^2] about each axis, at the body's frame origin
 JOINT_DAMPING = 1e-4  # [N*m*s/rad] on every hinge, for a fast relaxation
 TIMESTEP = 1e-4       # [s]
 _KIND = {PRISMATIC: "prismatic", ROTARY: "rotary", TORQUE: "torque"}
-
-
-class MjcfExportError(ValueError):
-    """A linkage state the export cannot write (an established frictionless contact)."""
 
 
 def body_poses(lk, q) -> tuple[np.ndarray, np.ndarray]:
@@ -117,8 +121,8 @@ def export_mjcf(compiled, command: float | None = None, *, q=None, contact_state
     ``q``: the export pose [rad] (default ``compiled.q_closed``); it only places the
     bodies (qpos = q is the identity mapping at any pose). ``contact_state`` [C]
     (1 = established) and ``contact_pt`` [C, 2] (the frozen material points in
-    their phalanx's frame [m], as in a KSM row): the established stick contacts
-    are exported as springs; default none.
+    their phalanx's frame [m], as in a KSM row): the established contacts' springs
+    have stiffness k_c, the others 0; default none established.
     """
     lk, names = compiled.linkage, compiled.names
     m, L = lk.tj_parent.shape[0], lk.cut_a.shape[0]
@@ -128,11 +132,6 @@ def export_mjcf(compiled, command: float | None = None, *, q=None, contact_state
     pts = np.zeros((C, 2)) if contact_pt is None else np.asarray(contact_pt, float).reshape(C, 2)
     kind, idx = int(lk.act_kind[0]), int(lk.act_index[0])
     u = unloaded_command(lk, q) if command is None else float(command)
-    for c in range(C):
-        if state[c] and lk.ct_model[c] == FRICTIONLESS:
-            raise MjcfExportError(
-                f"contact {names.contacts[c]!r} is frictionless: not exported to MJCF "
-                "(only stick contacts are; see docs/mujoco.md)")
     theta, origin = body_poses(lk, q)
     bodies = names.bodies
 
@@ -186,7 +185,21 @@ def export_mjcf(compiled, command: float | None = None, *, q=None, contact_state
         for p, xy in points.items():
             site(bi, f"{bodies[bi]}.{p}", xy)
     for c in range(C):
-        site(0, f"object.{names.contacts[c]}", lk.ct_anchor[c])
+        cn, b = names.contacts[c], int(lk.ct_body[c])
+        site(0, f"object.{cn}", lk.ct_anchor[c])
+        site(b, f"line.{cn}.o", lk.ct_o[c])
+        site(b, f"line.{cn}.end", lk.ct_o[c] + lk.ct_len[c] * lk.ct_t[c])
+        if lk.ct_model[c] == FRICTIONLESS:
+            s_foot = _foot(lk, theta, origin, c)
+            slider = ET.SubElement(elem[b], "body", name=f"slider.{cn}",
+                                   pos=_v(*(lk.ct_o[c] + s_foot * lk.ct_t[c]), 0.0))
+            ET.SubElement(slider, "inertial", pos="0 0 0", mass=_f(BODY_MASS),
+                          diaginertia=_v(BODY_INERTIA, BODY_INERTIA, BODY_INERTIA))
+            ET.SubElement(slider, "joint", name=f"slide.{cn}", type="slide",
+                          axis=_v(lk.ct_t[c, 0], lk.ct_t[c, 1], 0.0), ref=_f(s_foot))
+            ET.SubElement(slider, "site", name=f"contact.{cn}", pos="0 0 0")
+        else:
+            site(b, f"contact.{cn}", pts[c] if state[c] else lk.ct_o[c])
 
     tendon = ET.SubElement(root, "tendon")
     equality = ET.SubElement(root, "equality")
@@ -229,39 +242,37 @@ def export_mjcf(compiled, command: float | None = None, *, q=None, contact_state
     elif kind == TORQUE:
         fixed("actuator", lk.W[idx], 0.0, None)
     for c in range(C):
-        if state[c]:
-            cn = names.contacts[c]
-            ends = [site(lk.ct_body[c], f"contact.{cn}", pts[c]), f"object.{cn}"]
-            spatial(f"contact.{cn}", ends, lk.ct_k[c], 0.0)
+        cn = names.contacts[c]
+        spatial(f"contact.{cn}", [f"contact.{cn}", f"object.{cn}"],
+                lk.ct_k[c] if state[c] else 0.0, 0.0)
     if kind == TORQUE:
         act = ET.SubElement(root, "actuator")
         ET.SubElement(act, "motor", name="actuator", tendon="actuator", gear="1", ctrllimited="false")
         key = ET.SubElement(root, "keyframe")
-        ET.SubElement(key, "key", name="export", qpos=_v(*_mj_order(compiled, q)), ctrl=_f(u))
+        # qpos in MuJoCo's order, the joints' document order; each joint's ref is its export value
+        qpos0 = [float(jn.get("ref", "0")) for jn in world.iter("joint")]
+        ET.SubElement(key, "key", name="export", qpos=_v(*qpos0), ctrl=_f(u))
     if len(equality) == 0:
         root.remove(equality)
     ET.indent(root)
     return ET.tostring(root, encoding="unicode") + "\n"
 
 
-def _mj_order(compiled, q) -> list[float]:
-    """q in MuJoCo's qpos order (depth-first along the body tree, as the XML nests the bodies)."""
-    lk = compiled.linkage
-    m = lk.tj_parent.shape[0]
-    children: dict[int, list[int]] = {}
-    for j in range(m):
-        children.setdefault(int(lk.tj_parent[j]), []).append(j)
-    order: list[int] = []
-
-    def walk(b: int):
-        for j in children.get(b, []):
-            order.append(j)
-            walk(int(lk.tj_child[j]))
-
-    walk(0)
-    return [float(q[j]) for j in order]
+def _foot(lk, theta, origin, c) -> float:
+    """Distance s [m] from contact c's line origin to the foot of its object point on the line."""
+    b = int(lk.ct_body[c])
+    R = _rot(theta[b])
+    o = origin[b] + R @ lk.ct_o[c]
+    return float((R @ lk.ct_t[c]) @ (lk.ct_anchor[c] - o))
 
 
 def tree_joint_qposadr(model, compiled) -> np.ndarray:
     """For a loaded ``mujoco.MjModel`` of ``export_mjcf(compiled)``: qpos index of each q_j."""
     return np.array([model.jnt_qposadr[model.joint(n).id] for n in compiled.names.tree_joints])
+
+
+def slider_qposadr(model, compiled) -> dict[int, int]:
+    """Contact index -> qpos index of its slider, for every frictionless contact."""
+    lk, names = compiled.linkage, compiled.names
+    return {c: int(model.jnt_qposadr[model.joint(f"slide.{names.contacts[c]}").id])
+            for c in range(lk.ct_body.shape[0]) if lk.ct_model[c] == FRICTIONLESS}

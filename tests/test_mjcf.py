@@ -2,9 +2,11 @@
 
 At random closed configurations near each mechanism's KSM sweep, MuJoCo's
 potential energy (mj_energyPos) of the exported model, posed by the identity
-mapping qpos = q, must be the tool's V (statics_at) with the same contact
-states and material points, to 1e-12 relative; the spring tendons' lengths
-must be the tool's, and the exported loops closed (equality violation ~0).
+mapping qpos = q (a frictionless contact's slider at the foot of its object
+point, from MuJoCo's sites), must be the tool's V (statics_at) with the same
+contact states and material points, to 1e-12 relative; the spring tendons'
+lengths must be the tool's, and the exported loops closed. ``finger validate``:
+MuJoCo's own sweep (its equilibria, its contact events) against the KSM's.
 """
 from __future__ import annotations
 
@@ -14,10 +16,10 @@ import pytest
 mujoco = pytest.importorskip("mujoco", reason="mujoco not installed: pip install finger[mujoco]")
 
 from core.linkage_config import load_linkage_config  # noqa: E402
-from core.mjcf import MjcfExportError, export_mjcf, tree_joint_qposadr  # noqa: E402
+from core.mjcf import export_mjcf, slider_qposadr, tree_joint_qposadr  # noqa: E402
 from core.model.linkage import ksm  # noqa: E402
 from core.model.linkage.api import ksm_rows, start_work, statics_at  # noqa: E402
-from core.model.linkage.arrays import PRISMATIC  # noqa: E402
+from core.model.linkage.arrays import FRICTIONLESS, PRISMATIC  # noqa: E402
 from core.model.linkage.kinematics import configure  # noqa: E402
 from core.model.linkage.layout import closure_gaps, spring_ends  # noqa: E402
 
@@ -47,7 +49,6 @@ def energy_samples(path, name, samples=SAMPLES, seed=13):
     cfg, cl = _compiled(path, name)
     lk = cl.linkage
     m, C = lk.tj_parent.shape[0], lk.ct_body.shape[0]
-    frictionless = bool(np.any(lk.ct_model == 1))
     rows = ksm_rows(lk, cl.q_closed, cl.mode_sign, cfg.sweep.grid())
     rng = np.random.default_rng(seed)
     models: dict = {}
@@ -58,7 +59,7 @@ def energy_samples(path, name, samples=SAMPLES, seed=13):
         k = int(rng.integers(rows.shape[0]))
         row = rows[k]
         u, q_row = float(row[ksm.R_U]), row[ksm.R_Q:ksm.R_Q + m]
-        mask = 0 if frictionless else int(row[ksm.R_STATE])  # frictionless contacts: not exported
+        mask = int(row[ksm.R_STATE])
         state = np.array([(mask >> c) & 1 for c in range(C)], np.int64)
         pts = row[ksm.R_Q + m:].reshape(C, 2).copy()
         wk = start_work(lk, q_row, state)
@@ -70,8 +71,7 @@ def energy_samples(path, name, samples=SAMPLES, seed=13):
         if k not in models:
             models[k] = _model(export_mjcf(cl, u, contact_state=state, contact_pt=pts))
         model, data = models[k]
-        data.qpos[tree_joint_qposadr(model, cl)] = q
-        mujoco.mj_forward(model, data)
+        pose(model, data, cl, q)
         mujoco.mj_energyPos(model, data)
         lengths = np.hypot(*(spring_ends(lk, q)[:, 0] - spring_ends(lk, q)[:, 1]).T)
         ten = {model.tendon(t).name: data.ten_length[t] for t in range(model.ntendon)}
@@ -84,6 +84,19 @@ def energy_samples(path, name, samples=SAMPLES, seed=13):
     return np.array(out)
 
 
+def pose(model, data, cl, q):
+    """qpos = q, and each frictionless contact's slider at the foot of its object point on
+    the contact line (MuJoCo's sites): where its energy is least, the tool's frictionless one."""
+    data.qpos[tree_joint_qposadr(model, cl)] = q
+    mujoco.mj_kinematics(model, data)
+    for c, adr in slider_qposadr(model, cl).items():
+        n = cl.names.contacts[c]
+        o, end, xc = (data.site_xpos[model.site(s).id][:2]
+                      for s in (f"line.{n}.o", f"line.{n}.end", f"object.{n}"))
+        data.qpos[adr] = (end - o) @ (xc - o) / np.hypot(*(end - o))
+    mujoco.mj_forward(model, data)
+
+
 @pytest.mark.parametrize("path", ["configs/paper-linkage.yaml", "configs/three-phalanx.yaml"])
 def test_exported_models_load(path, tmp_path):
     cfg = load_linkage_config(path)
@@ -91,7 +104,8 @@ def test_exported_models_load(path, tmp_path):
         xml = tmp_path / f"{name}.xml"
         xml.write_text(export_mjcf(cl))
         model = mujoco.MjModel.from_xml_path(str(xml))
-        assert model.nq == cl.linkage.tj_parent.shape[0]
+        lk = cl.linkage
+        assert model.nq == lk.tj_parent.shape[0] + int(np.sum(lk.ct_model == FRICTIONLESS))
         assert model.neq == cl.linkage.cut_a.shape[0]
         data = mujoco.MjData(model)
         assert np.allclose(data.qpos[tree_joint_qposadr(model, cl)], cl.q_closed, rtol=0, atol=0)
@@ -108,40 +122,110 @@ def test_energy_agrees_with_mujoco(path, name):
     assert gap.max() < 1e-12, f"loops not closed: {gap.max():.3e} m"
 
 
-def test_established_contacts_exported_as_springs():
+def test_contact_springs_switched_by_stiffness():
+    """Every contact is a tendon; an established one has stiffness k_c, the others 0."""
     _, cl = _compiled("configs/three-phalanx.yaml", "stick")
     C = cl.linkage.ct_body.shape[0]
     model, _ = _model(export_mjcf(cl, 1.0, contact_state=[1, 0, 1], contact_pt=np.zeros((C, 2))))
-    names = {model.tendon(t).name for t in range(model.ntendon)}
-    assert {"contact.c_1", "contact.c_3"} <= names and "contact.c_2" not in names
+    k = {n: model.tendon_stiffness[model.tendon(f"contact.{n}").id] for n in cl.names.contacts}
+    assert k == {"c_1": cl.linkage.ct_k[0], "c_2": 0.0, "c_3": cl.linkage.ct_k[2]}
 
 
-def test_frictionless_contact_refused():
-    _, cl = _compiled("configs/three-phalanx.yaml", "frictionless")
-    C = cl.linkage.ct_body.shape[0]
-    with pytest.raises(MjcfExportError, match="frictionless"):
-        export_mjcf(cl, contact_state=[1] + [0] * (C - 1), contact_pt=np.zeros((C, 2)))
+def test_frictionless_slider_is_the_line_depth():
+    """A frictionless contact's slider: the zero-length spring from it to the object point has
+    energy 1/2 k_c (delta^2 + ds^2) for the slider ds off the foot (delta the tool's depth
+    behind the line), so it is least at the foot, where the force is normal to the line."""
+    cfg, cl = _compiled("configs/three-phalanx.yaml", "frictionless")
+    lk = cl.linkage
+    m, C = lk.tj_parent.shape[0], lk.ct_body.shape[0]
+    row = ksm_rows(lk, cl.q_closed, cl.mode_sign, np.array([cfg.sweep.stop]))[-1]
+    q, mask = row[ksm.R_Q:ksm.R_Q + m], int(row[ksm.R_STATE])
+    state = [(mask >> c) & 1 for c in range(C)]
+    assert sum(state) == 2  # c_1 and c_3 established, c_2 released at the end of the sweep
+    model, d = _model(export_mjcf(cl, row[ksm.R_U], contact_state=state,
+                                   contact_pt=row[ksm.R_Q + m:].reshape(C, 2)))
+    pose(model, d, cl, q)
+    from core.model.linkage import points
+    depth = points.evaluate(lk, row[None], cl.mode_sign)[0]
+    at = sum(w for k, w in points.layout(lk).items() if list(points.layout(lk)).index(k) <
+             list(points.layout(lk)).index("contact"))
+    for c in np.flatnonzero(state):
+        n, k_c = cl.names.contacts[c], lk.ct_k[c]
+        t = model.tendon(f"contact.{n}").id
+        delta = depth[at + 5 * c + 4]
+        assert abs(d.ten_length[t] - abs(delta)) < 1e-15  # [m], lengths' rounding (~1e-17 m)
+        adr = slider_qposadr(model, cl)[c]
+        assert abs(d.qfrc_passive[adr]) < k_c * 1e-15  # no force along the line (to rounding)
+        ds = 1e-4
+        d.qpos[adr] += ds
+        mujoco.mj_forward(model, d)
+        assert d.ten_length[t] ** 2 == pytest.approx(delta ** 2 + ds ** 2, rel=1e-9)
+        pose(model, d, cl, q)
 
 
-@pytest.mark.parametrize("path", ["configs/paper-linkage.yaml", "configs/three-phalanx.yaml"])
-def test_validate_mujoco_equilibria_are_the_ksm(path, tmp_path):
-    """finger validate: MuJoCo's statics of the exported model reach the KSM's equilibria and K_M."""
-    import pandas as pd
+VALIDATE_CONFIGS = ["configs/paper-linkage.yaml", "configs/three-phalanx.yaml"]
+
+
+@pytest.fixture(scope="module", params=VALIDATE_CONFIGS)
+def validated(request, tmp_path_factory):
+    """(config path, output folder) of one ``finger validate --engine mujoco`` run (11 points)."""
     from click.testing import CliRunner
 
     from cli.main import main
 
-    result = CliRunner().invoke(main, ["validate", path, "--engine", "mujoco", "-o", str(tmp_path)],
+    out = tmp_path_factory.mktemp("validate")
+    result = CliRunner().invoke(main, ["validate", request.param, "--engine", "mujoco", "-o", str(out)],
                                 catch_exceptions=False)
     assert result.exit_code == 0, result.output
+    return request.param, out
+
+
+def _validation(path, out):
+    """Per mechanism of the config: (the comparison table, its events) reread from the files."""
+    import json
+
+    import pandas as pd
+    import pyarrow.parquet as pq
+
+    tables = {}
     for name in load_linkage_config(path).mechanisms:
-        df = pd.read_parquet(tmp_path / f"validate_{name}.parquet")
-        assert len(df) == 11 or name == "frictionless"  # frictionless contacts: points left out
-        assert len(df) >= 4
+        file = out / f"validate_{name}.parquet"
+        events = json.loads(pq.read_schema(file).metadata[b"finger.events"])
+        tables[name] = (pd.read_parquet(file), events)
+    return tables
+
+
+def test_validate_mujoco_equilibria_are_the_ksm(validated):
+    """finger validate: MuJoCo's own sweep reaches the KSM's equilibria (angles, contact forces,
+    energy), closes the loops and has the same K_M at every grid point, in the same contact states."""
+    for name, (df, _) in _validation(*validated).items():
+        assert len(df) == 11
+        assert (df.contact_state == df.mujoco_contact_state).all(), name
+        assert df.contact_state.max() > 0  # the sweep reaches contacts
         assert df.same_assembly_mode.all()
-        assert df.max_abs_dq_rad.max() < 1e-11
+        assert df.max_abs_dq_rad.max() < 1e-10  # [rad]; measured ~1e-14
+        assert df.max_abs_df_N.max() < 1e-8  # [N]
+        assert np.nanmax(df.rel_dV) < 1e-12
         assert df.loop_gap_m.max() < 1e-13
         assert df.max_rel_dK.max() < 1e-7  # K_M from a central difference of MuJoCo's forces
+
+
+def test_validate_mujoco_finds_the_ksm_events(validated):
+    """MuJoCo's own contact rule (depth behind the line from its sites, normal force from its
+    tendons) finds every KSM event, at the same command far within the grid's resolution;
+    on the frictionless finger that includes c_2's release near 100.10 deg."""
+    path, out = validated
+    cfg = load_linkage_config(path)
+    spacing = (cfg.sweep.stop - cfg.sweep.start) / 10
+    for name, (_, events) in _validation(path, out).items():
+        assert len(events) >= 2, name
+        for e in events:
+            assert e["ksm"] is not None and e["mujoco"] is not None, (name, e)
+            assert abs(e["mujoco"] - e["ksm"]) < 1e-9 * spacing, (name, e)
+        if name == "frictionless":
+            released = [e for e in events if e["change"] == "released"]
+            assert [e["contact"] for e in released] == ["c_2"]
+            assert np.degrees(released[0]["mujoco"]) == pytest.approx(100.10, abs=0.01)
 
 
 def test_torque_actuator_is_a_motor_on_the_joint_angle(tmp_path):
@@ -179,6 +263,8 @@ def test_torque_actuator_is_a_motor_on_the_joint_angle(tmp_path):
         V = statics_at(lk, wk.q, np.zeros(C, np.int64), np.zeros((C, 2)), u, cl.mode_sign)[0]
         assert abs(d.energy[0] - u * a - V) <= 1e-12 * abs(V)
     assert checked == 20
-    cols = validate(mujoco, cfg, "stick", points=7)
-    assert max(cols["max_abs_dq_rad"]) < 1e-11 and all(cols["same_assembly_mode"])
+    cols, events = validate(mujoco, cfg, "stick", points=7)
+    assert max(cols["max_abs_dq_rad"]) < 1e-10 and all(cols["same_assembly_mode"])
+    assert cols["contact_state"] == cols["mujoco_contact_state"]
+    assert all(abs(e["mujoco"] - e["ksm"]) < 1e-9 for e in events)
     assert max(cols["contact_state"]) > 0  # the sweep reaches contacts
