@@ -63,11 +63,12 @@ def mjcf(config, mechanism, command_text, output, overwrite, load):
     """
     mujoco = require_mujoco("finger export mjcf --load") if load else None
     from core.config import parse_quantity
-    from core.linkage_config import COMMANDS, load_linkage_config
+    from core.linkage_config import COMMANDS
+    from core.paper_linkage import load_any_linkage
     from core.mjcf import export_mjcf
     from core.studies import StudyInputError
 
-    cfg = load_linkage_config(config)
+    cfg = load_any_linkage(config)
     name = mechanism or next(iter(cfg.mechanisms))
     if name not in cfg.mechanisms:
         raise StudyInputError(f"--mechanism {name!r}: not in {config}; its mechanisms: "

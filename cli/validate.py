@@ -37,13 +37,13 @@ def command(config, mechanisms, engine, points, out, overwrite):
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    from core.linkage_config import load_linkage_config
+    from core.paper_linkage import load_any_linkage
     from core.mjcf_validate import COMMAND_UNIT, EngineNotConverged, summary, validate
     from core.output import atomic_write_bytes
     from core.studies import StudyInputError
 
     folder, overwrite = resolve_output(out, overwrite)
-    cfg = load_linkage_config(config)
+    cfg = load_any_linkage(config)
     names = list(mechanisms) or list(cfg.mechanisms)
     for name in names:
         if name not in cfg.mechanisms:

@@ -106,11 +106,12 @@ def is_linkage_document(data: Any) -> bool:
     return isinstance(data, dict) and "linkage" in data
 
 
-def load_linkage_config(path) -> LinkageStudyConfig:
-    """Read, check and compile the linkage config at ``path``. Raises ConfigError."""
+def load_linkage_config(path, text: str | None = None) -> LinkageStudyConfig:
+    """Read, check and compile the linkage config at ``path`` (or, given, its ``text``, a
+    linkage document made from that file). Raises ConfigError."""
     file = str(path)
-    raw = _read_bytes(file)
-    text = _decode(raw, file)
+    raw = _read_bytes(file) if text is None else text.encode("utf-8")
+    text = _decode(raw, file) if text is None else text
     data = _parse_yaml(text, file)
     r = _Reader(file)
     r.mapping(data, "", _TOP_KEYS, required=("linkage", "sweep"))

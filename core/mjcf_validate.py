@@ -49,7 +49,8 @@ FD_STEP = 1e-6        # [rad] or [m]: central-difference step of the force Jacob
 MAX_NEWTON = 60
 MAX_STEP = 0.1        # [rad] largest Newton step on q: a longer one can jump to the other assembly mode
 STEP_TOL = 1e-14      # [rad] or [m]: a Newton step this small is round-off, the point converged
-EVENT_TOL = 1e-10     # event bracket width, relative to the sweep's range
+EVENT_TOL = 1e-13     # event bracket width, relative to the sweep's range
+EVENT_VALUE_TOL = 1e-15  # |g_c| this small, relative to the length scale, is a located event
 MAX_HALVINGS = 12     # a failed step is retried from halfway this many times
 ENERGY_FLOOR = 1e-15  # V below this fraction of the sweep's largest is rounding: rel_dV is NaN
 
@@ -307,8 +308,9 @@ def _locate(st: Engine, c, a_end, b_end, tol):
     """The command where g_c crosses 0 on MuJoCo's equilibria between the bracket ends
     (u, x, mu, g_c) (Illinois); returns (u*, x*, mu*), ``st.data`` holding that equilibrium."""
     (a, xa, mua, ga), (b, xb, mub, gb) = a_end, b_end
+    g_tol = EVENT_VALUE_TOL * st.lk.scale[0]
     for _ in range(200):
-        if abs(b - a) <= tol or gb == 0.0:
+        if abs(b - a) <= tol or abs(gb) <= g_tol:
             break
         u = b - gb * (b - a) / (gb - ga)
         if not (min(a, b) < u < max(a, b)) or not np.isfinite(u):

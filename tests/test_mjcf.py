@@ -16,6 +16,7 @@ import pytest
 mujoco = pytest.importorskip("mujoco", reason="mujoco not installed: pip install finger[mujoco]")
 
 from core.linkage_config import load_linkage_config  # noqa: E402
+from core.paper_linkage import load_any_linkage  # noqa: E402
 from core.mjcf import export_mjcf, slider_qposadr, tree_joint_qposadr  # noqa: E402
 from core.model.linkage import ksm  # noqa: E402
 from core.model.linkage.api import ksm_rows, start_work, statics_at  # noqa: E402
@@ -26,7 +27,7 @@ from core.model.linkage.layout import closure_gaps, spring_ends  # noqa: E402
 SAMPLES = 100
 PSI_SPREAD = 0.03  # [rad] standard deviation of psi around a sweep row
 ENERGY_RTOL = 1e-12
-CASES = [("configs/paper-linkage.yaml", m) for m in "abcd"] + [
+CASES = [("configs/paper.yaml", m) for m in "abcd"] + [
     ("configs/three-phalanx.yaml", "stick"), ("configs/three-phalanx.yaml", "frictionless")]
 
 _CONFIGS: dict = {}
@@ -34,7 +35,7 @@ _CONFIGS: dict = {}
 
 def _compiled(path, name):
     if path not in _CONFIGS:
-        _CONFIGS[path] = load_linkage_config(path)
+        _CONFIGS[path] = load_any_linkage(path)
     cfg = _CONFIGS[path]
     return cfg, cfg.mechanisms[name]
 
@@ -163,7 +164,52 @@ def test_frictionless_slider_is_the_line_depth():
         pose(model, d, cl, q)
 
 
-VALIDATE_CONFIGS = ["configs/paper-linkage.yaml", "configs/three-phalanx.yaml"]
+@pytest.mark.parametrize("path", ["configs/paper.yaml", "configs/three-phalanx.yaml"])
+def test_export_mjcf_cli_writes_a_model_mujoco_loads(path, tmp_path):
+    """finger export mjcf on every mechanism of the config: the file written loads in MuJoCo,
+    with one hinge per tree joint (plus a slider per frictionless contact), one equality per loop
+    and the command given in its <custom>."""
+    from click.testing import CliRunner
+
+    from cli.main import main
+
+    cfg = load_any_linkage(path)
+    command = "25mm" if cfg.command == "rho0" else "60deg"
+    for name, cl in cfg.mechanisms.items():
+        xml = tmp_path / f"{name}.xml"
+        result = CliRunner().invoke(main, ["export", "mjcf", path, "-m", name, "--command", command,
+                                           "-o", str(xml), "--load"], catch_exceptions=False)
+        assert result.exit_code == 0, result.output
+        model = mujoco.MjModel.from_xml_path(str(xml))
+        lk = cl.linkage
+        assert model.nq == lk.tj_parent.shape[0] + int(np.sum(lk.ct_model == FRICTIONLESS))
+        assert model.neq == lk.cut_a.shape[0]
+        u = model.numeric("finger_command").data[0]
+        assert u == pytest.approx(0.025 if cfg.command == "rho0" else np.radians(60), rel=1e-15)
+
+
+def test_paper_config_is_the_paper_linkage():
+    """configs/paper.yaml laid out as a linkage (core/paper_linkage.py) is the finger of
+    configs/paper-linkage.yaml: the same rest closure and KSM rows (the same events) on the grid."""
+    from core.model.linkage import ksm as lksm
+
+    paper, linkage = load_any_linkage("configs/paper.yaml"), load_linkage_config("configs/paper-linkage.yaml")
+    assert paper.command == linkage.command == "rho0"
+    assert list(paper.mechanisms) == list(linkage.mechanisms) == list("abcd")
+    grid = linkage.sweep.grid()
+    np.testing.assert_array_equal(paper.sweep.grid(), grid)
+    for name in "abcd":
+        a, b = paper.mechanisms[name], linkage.mechanisms[name]
+        np.testing.assert_allclose(a.q_closed, b.q_closed, rtol=0, atol=1e-14)
+        ra = ksm_rows(a.linkage, a.q_closed, a.mode_sign, grid)
+        rb = ksm_rows(b.linkage, b.q_closed, b.mode_sign, grid)
+        assert ra.shape == rb.shape
+        np.testing.assert_array_equal(ra[:, lksm.R_STATE], rb[:, lksm.R_STATE])
+        keep = [k for k in range(ra.shape[1]) if k not in (lksm.R_ITER, lksm.R_RES)]
+        np.testing.assert_allclose(ra[:, keep], rb[:, keep], rtol=0, atol=1e-10)
+
+
+VALIDATE_CONFIGS = ["configs/paper.yaml", "configs/three-phalanx.yaml"]
 
 
 @pytest.fixture(scope="module", params=VALIDATE_CONFIGS)
@@ -188,7 +234,7 @@ def _validation(path, out):
     import pyarrow.parquet as pq
 
     tables = {}
-    for name in load_linkage_config(path).mechanisms:
+    for name in load_any_linkage(path).mechanisms:
         file = out / f"validate_{name}.parquet"
         events = json.loads(pq.read_schema(file).metadata[b"finger.events"])
         tables[name] = (pd.read_parquet(file), events)
@@ -215,7 +261,7 @@ def test_validate_mujoco_finds_the_ksm_events(validated):
     tendons) finds every KSM event, at the same command far within the grid's resolution;
     on the frictionless finger that includes c_2's release near 100.10 deg."""
     path, out = validated
-    cfg = load_linkage_config(path)
+    cfg = load_any_linkage(path)
     spacing = (cfg.sweep.stop - cfg.sweep.start) / 10
     for name, (_, events) in _validation(path, out).items():
         assert len(events) >= 2, name
