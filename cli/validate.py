@@ -31,8 +31,10 @@ def command(config, mechanisms, engine, points, out, overwrite):
       finger validate configs/paper-linkage.yaml --engine mujoco -m a -o out
     """
     mujoco = require_mujoco(f"finger validate --engine {engine}")
+    import hashlib
     import io
     import json
+    from pathlib import Path
 
     import pyarrow as pa
     import pyarrow.parquet as pq
@@ -52,6 +54,7 @@ def command(config, mechanisms, engine, points, out, overwrite):
         if (folder / f"validate_{name}.parquet").exists() and not overwrite:
             raise StudyInputError(f"{folder / f'validate_{name}.parquet'} exists "
                                   "(use --overwrite to replace it)")
+    source_sha256 = hashlib.sha256(Path(config).read_bytes()).hexdigest()  # the report matches it
     folder.mkdir(parents=True, exist_ok=True)
     for name in names:
         try:
@@ -60,7 +63,8 @@ def command(config, mechanisms, engine, points, out, overwrite):
             raise click.ClickException(f"{config}: mechanism {name!r}: {exc}") from exc
         table = pa.table(cols).replace_schema_metadata({
             "finger.config": cfg.text, "finger.config_sha256": cfg.sha256, "finger.mechanism": name,
-            "finger.engine": f"mujoco {mujoco.__version__}", "finger.command": cfg.command,
+            "finger.source_sha256": source_sha256, "finger.engine": f"mujoco {mujoco.__version__}",
+            "finger.command": cfg.command,
             "finger.command_unit": COMMAND_UNIT[cfg.command], "finger.events": json.dumps(events)})
         buf = io.BytesIO()
         pq.write_table(table, buf)

@@ -239,11 +239,10 @@ def equilibrium(st: Engine, x0):
 
 
 def residuals(st: Engine, x, mu) -> tuple[float, float]:
-    """(max |force residual| / the torque scale, max |loop gap| / the length scale)."""
+    """(max |force residual| / the torque scale, max |loop gap| [m])."""
     r, g, _ = st.lagrangian_gradient(x, mu)
     st.set(x)
-    return (float(np.max(np.abs(r))) / st.lk.scale[1],
-            float(np.max(np.abs(g), initial=0.0)) / st.lk.scale[0])
+    return float(np.max(np.abs(r))) / st.lk.scale[1], float(np.max(np.abs(g), initial=0.0))
 
 
 def reduced_stiffness(st: Engine, x, mu) -> np.ndarray:

@@ -19,6 +19,7 @@ from cli.main import main
 from core.linkage_config import load_linkage_config
 from core.output import read_manifest
 from core.report import linkage_report
+from tests.validation_run import check_section, validate_into
 
 THREE = Path(__file__).resolve().parents[1] / "configs" / "three-phalanx.yaml"
 
@@ -44,8 +45,10 @@ def built(tmp_path_factory):
     root = tmp_path_factory.mktemp("linkage_report")
     config = small_config(root)
     out = root / "out"
+    validated = validate_into(config, out)  # MuJoCo's comparison: the page's section
     page = report(config, out)
     return {"config": config, "out": out, "page": page, "html": page.read_text(encoding="utf-8"),
+            "validated": validated,
             "facts": json.loads((page.parent / "facts.json").read_text(encoding="utf-8"))}
 
 
@@ -60,7 +63,7 @@ def test_the_page_shows_every_image_written_and_only_those(built):
     on_disk = sorted(p.name for p in folder.iterdir() if p.suffix in (".png", ".gif"))
     assert sorted(src) == on_disk
     cfg = load_linkage_config(built["config"])
-    stems = linkage_report.page_figures(cfg)
+    stems = linkage_report.page_figures(cfg, built["out"])
     assert {f"{s}.png" for s in stems} | {f"grasp_{m}.gif" for m in cfg.mechanisms} == set(src)
     for stem in stems:  # each figure also as SVG, linked from its caption
         assert (folder / f"{stem}.svg").read_bytes().startswith(b"<?xml") and f'href="{stem}.svg"' in built["html"]
@@ -78,7 +81,15 @@ def test_gifs_animate_and_the_pdf_has_a_page_per_figure(built):
             assert gif.n_frames > 1
     pdf = (folder / "figures.pdf").read_bytes()
     assert pdf.startswith(b"%PDF")
-    assert len(re.findall(rb"/Type\s*/Page\b", pdf)) == len(linkage_report.page_figures(cfg))
+    assert len(re.findall(rb"/Type\s*/Page\b", pdf)) == len(linkage_report.page_figures(cfg, built["out"]))
+
+
+def test_the_mujoco_section_quotes_the_validate_files(built):
+    if not built["validated"]:
+        pytest.skip("mujoco not installed: pip install finger[mujoco]")
+    cfg = load_linkage_config(built["config"])
+    check_section(built["out"], cfg.mechanisms, built["html"], built["facts"])
+    assert "validation" in linkage_report.page_figures(cfg, built["out"])
 
 
 def test_facts_hold_the_events_of_the_ksm_datasets(built):
@@ -137,12 +148,15 @@ def test_drawing_rows_rebuilt_from_the_dataset_are_the_ksm_rows(built):
 def test_a_second_report_reuses_the_studies(built):
     out = built["out"]
     manifest = (out / "manifest.json").read_bytes()
-    stamps = {p.name: p.stat().st_mtime_ns for p in out.glob("*.parquet")}
+    def studies():  # the study files (not finger validate's, which the report only reads)
+        return {p.name: p.stat().st_mtime_ns for p in out.glob("*.parquet") if not p.name.startswith("validate_")}
+
+    stamps = studies()
     cfg = load_linkage_config(built["config"])
-    assert linkage_report.planned_steps(cfg, out) == len(linkage_report.report_stages(cfg))
+    assert linkage_report.planned_steps(cfg, out) == len(linkage_report.report_stages(cfg, out))
     report(built["config"], out)
     assert (out / "manifest.json").read_bytes() == manifest
-    assert {p.name: p.stat().st_mtime_ns for p in out.glob("*.parquet")} == stamps
+    assert studies() == stamps
     facts = json.loads((out / "report" / "facts.json").read_text(encoding="utf-8"))
     assert facts["data.computed"]["value"] == 0 and facts["data.reused"]["value"] == len(stamps)
     assert built["facts"]["data.reused"]["value"] == 0  # the first build computed them all

@@ -19,6 +19,7 @@ from core.model import qg2011
 from core.model.design import I_THPC
 from core.output import read_manifest
 from core.report import build, figures, tables
+from tests.validation_run import check_section, validate_into
 
 PAPER = Path(__file__).resolve().parents[1] / "configs" / "paper.yaml"
 #: The fast suite's study: the paper's config with its two largest QSM steps only.
@@ -43,8 +44,9 @@ def built(tmp_path_factory):
     config = small_config(root)
     out = root / "out"
     labels = []
+    validated = validate_into(config, out)  # MuJoCo's comparison: the page's section
     page = build.build_report(config, out, progress=labels.append)
-    return {"config": config, "out": out, "page": page, "labels": labels,
+    return {"config": config, "out": out, "page": page, "labels": labels, "validated": validated,
             "html": page.read_text(encoding="utf-8"),
             "facts": json.loads((page.parent / "facts.json").read_text(encoding="utf-8"))}
 
@@ -58,12 +60,20 @@ class _Refs(HTMLParser):
         self.refs += [v for k, v in attrs if k in ("src", "href") and v]
 
 
+def test_the_mujoco_section_quotes_the_validate_files(built):
+    if not built["validated"]:
+        pytest.skip("mujoco not installed: pip install finger[mujoco]")
+    check_section(built["out"], load_config(built["config"]).mechanisms, built["html"], built["facts"])
+
+
 def test_report_files_exist_and_are_not_empty(built):
     folder = built["page"].parent
     assert built["page"] == built["out"] / "report" / "index.html"
     stems = build.page_figures(load_config(built["config"]), built["out"])
-    # the paper's config asks for the QSM variants (report.variants); no design map here
-    assert set(stems) == set(build.FIGURES) | set(build.VARIANT_FIGURES)
+    # the paper's config asks for the QSM variants (report.variants); no design map here;
+    # MuJoCo's comparison when it ran (finger validate, the mujoco extra)
+    validation = {"validation"} if built["validated"] else set()
+    assert set(stems) == set(build.FIGURES) | set(build.VARIANT_FIGURES) | validation
     for stem in stems:
         for ext, magic in (("png", b"\x89PNG"), ("svg", b"<?xml")):
             data = (folder / f"{stem}.{ext}").read_bytes()
@@ -93,7 +103,9 @@ def test_studies_ran_and_are_listed_in_the_manifest(built):
     for label in ("0.2mm", "20um"):
         assert files[f"qsm_a_{label}.parquet"]["kind"] == "qsm"
     assert {"ksm_a", "qsm_a_0.2mm", "read datasets", "fig4", "index.html"} <= set(built["labels"])
-    assert len(built["labels"]) == build.planned_steps(cfg, built["out"].parent / "nowhere")
+    # a fresh folder has no finger validate files: the built one has the MuJoCo figure more
+    assert len(built["labels"]) == (build.planned_steps(cfg, built["out"].parent / "nowhere")
+                                    + int(built["validated"]))
 
 
 def read(built, name):

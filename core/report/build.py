@@ -32,6 +32,7 @@ import numpy as np
 from core.config import StudyConfig, load_config
 from core.output import OutputSession
 from core.model.design import I_THPC
+from core.report import validation
 
 Progress = Callable[[str], None]
 REPORT_DIR = "report"
@@ -87,6 +88,7 @@ class ReportData:
     variant_records: list | None = None  # core.datasets.variant_records of variants_<m>.parquet
     variant_provenance: dict = field(default_factory=dict)
     design_map: object = None  # core.report.design_map_figures.MapData, if DIR holds a map
+    validation: dict = field(default_factory=dict)  # core.report.validation: validate_<m>.parquet
 
 
 # --------------------------------------------------------------------------
@@ -137,6 +139,7 @@ def page_figures(config: StudyConfig, out_dir: Path) -> dict[str, str]:
         figures.update(VARIANT_FIGURES)
     if has_design_map(out_dir):
         figures.update(DESIGN_MAP_FIGURES)
+    figures.update(validation.page_figure(out_dir, config.mechanisms, config.sha256))
     return figures
 
 
@@ -272,6 +275,7 @@ def read_data(config: StudyConfig, out_dir: Path, ksm_files, err_files, reused=(
         stored_diagnostics={m: d for m, d in stored.items() if d is not None},
         variant_records=records, variant_provenance=variant_prov,
         design_map=read_design_map(out_dir),
+        validation=validation.read_validation(out_dir, config.mechanisms, config.sha256),
     )
 
 
@@ -386,6 +390,8 @@ def make_figures(data: ReportData, folder: Path, progress: Progress | None = Non
     if data.design_map is not None:
         from core.report import design_map_figures as D
         makers["design_map"] = lambda: D.plot_design_map(data.design_map)
+    if data.validation:
+        makers[validation.STEM] = validation.figure_maker(data.validation)
     written = {}
     pdf_tmp = folder / "figures.pdf"
     with PdfPages(pdf_tmp, metadata={"Title": "finger report figures", "CreationDate": None}) as pdf:
@@ -635,6 +641,7 @@ def render_html(data: ReportData, facts, tables: dict, files: dict) -> str:
         _figure("margins", margins_text(data, facts), "ejection margins along rho0", files),
         _table(tables["margins"]),
         *_design_map_section(data, facts, files),
+        *validation.validation_section(data.validation, tables, files, _e, _figure, _table),
         "<h2>Timings</h2>", _table(tables["timings"]),
         "<h2>Paper vs tool</h2>", _table(tables["paper"]),
         "<h2>Data</h2><p>Read from the Parquet files of <code>" + _e(data.out_dir) + "</code> "
@@ -693,6 +700,8 @@ def make_tables(data: ReportData, facts) -> dict:
            "timings": T.timing_table(data), "paper": T.paper_vs_tool_table(data, facts, errata)}
     if data.variant_records is not None:
         out["variants"] = T.variants_table(data)
+    if data.validation:
+        out["validation"] = T.validation_table(facts, data.validation, validation.COMMAND_DISPLAY)
     return out
 
 

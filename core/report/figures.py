@@ -404,3 +404,31 @@ __all__ = [
     "animate_grasp", "contact_state_map", "stage_spans", "envelope", "finger_limits", "phase_point",
     "step_label", "close",
 ]
+
+
+# --------------------------------------------------------------------------
+# Against MuJoCo (``core.report.validation``)
+# --------------------------------------------------------------------------
+def plot_validation(validation: dict, display: dict):
+    """MuJoCo - KSM along the command, per mechanism: max |dq| [rad] and max |df| [N], log
+    scale (exact zeros left out). ``validation``: mechanism -> ``core.report.validation.Validation``;
+    ``display``: command column -> (symbol, unit, factor from SI)."""
+    fig, axes = plt.subplots(1, 2, figsize=(9.6, 3.8), layout="constrained")
+    v0 = next(iter(validation.values()))
+    sym, unit, f = display[v0.command]
+    for m, v in validation.items():
+        u = np.asarray(v.table[v.command], float) * f
+        style = style_of(m)
+        for ax, col in zip(axes, ("max_abs_dq_rad", "max_abs_df_N")):
+            y = np.asarray(v.table[col], float)
+            keep = y > 0
+            ax.plot(u[keep], y[keep], marker="o", ms=3, label=m, color=style.get("color"),
+                    ls=style.get("ls", "-"), lw=style.get("lw", 1.4))
+    for ax, label in zip(axes, (r"max $|q_{MuJoCo} - q_{KSM}|$ [rad]", r"max $|f_{MuJoCo} - f_{KSM}|$ [N]")):
+        ax.set_yscale("log")
+        ax.set_xlabel(f"command {sym} [{unit}]")
+        ax.set_ylabel(label)
+        ax.grid(True, which="major", alpha=0.3)
+    axes[0].legend(fontsize=8, framealpha=0.9)
+    fig.suptitle("MuJoCo against the KSM along the command")
+    return fig

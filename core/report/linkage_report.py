@@ -23,11 +23,12 @@ angles in mm / deg as a designer reads them, QSM errors in rad, forces in N.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from core.report import validation
 from core.report.build import (
     CSS, FIGURE_DPI, Progress, _e, _figure, _table, _tick, release_free_memory, reusable_files, write_report,
 )
@@ -54,14 +55,16 @@ def needed_files(cfg) -> tuple[list[str], list[str]]:
     return ksm, err
 
 
-def page_figures(cfg) -> dict[str, str]:
-    """Every figure of the page (stem -> title), in page order; each has .png and .svg."""
+def page_figures(cfg, out_dir=None) -> dict[str, str]:
+    """Every figure of the page (stem -> title), in page order; each has .png and .svg
+    (with ``out_dir``, the MuJoCo comparison's when DIR has one)."""
     ms = list(cfg.mechanisms)
     figs = {f"fig4_{m}": f"Configuration and actuator: {m}" for m in ms}
     figs["fig5"] = "Paths in the plane of the first two phalanx angles"
     figs["fig6"] = f"QSM against KSM: {figure_mechanism(cfg)}"
     figs.update({f"poses_{m}": f"The linkage drawn: {m}" for m in ms})
     figs.update({f"closing_{m}": f"Closing sequence: {m}" for m in ms})
+    figs.update(validation.page_figure(out_dir, ms, cfg.sha256))
     return figs
 
 
@@ -69,9 +72,9 @@ def gif_name(m: str) -> str:
     return f"grasp_{m}.gif"
 
 
-def report_stages(cfg) -> tuple[str, ...]:
-    return ("read datasets", *page_figures(cfg), *(gif_name(m) for m in cfg.mechanisms), "figures.pdf",
-            "index.html")
+def report_stages(cfg, out_dir=None) -> tuple[str, ...]:
+    return ("read datasets", *page_figures(cfg, out_dir), *(gif_name(m) for m in cfg.mechanisms),
+            "figures.pdf", "index.html")
 
 
 def planned_steps(cfg, out_dir) -> int:
@@ -81,7 +84,7 @@ def planned_steps(cfg, out_dir) -> int:
     n = 2 * sum(f not in fresh for f in ksm)
     if any(f not in fresh for f in err):
         n += len(cfg.qsm_steps)
-    return n + len(report_stages(cfg))
+    return n + len(report_stages(cfg, out_dir))
 
 
 # --------------------------------------------------------------------------
@@ -101,6 +104,7 @@ class LinkageReportData:
     error_summary: object
     figure_mechanism: str
     files: list  # manifest entries of the files used, with "reused": bool
+    validation: dict = field(default_factory=dict)  # core.report.validation: validate_<m>.parquet
 
 
 def read_columns(path) -> dict:
@@ -191,7 +195,8 @@ def read_data(cfg, out_dir: Path, ksm_files, err_files, reused=()) -> LinkageRep
             qsm[entries[f]["step"]] = pd.read_parquet(out_dir / f)
     summary = pd.read_parquet(out_dir / err_files[-1])
     used = [{**entries[f], "reused": f in reused} for f in [*ksm_files, *err_files]]
-    return LinkageReportData(cfg, out_dir, runs, tables, qsm, summary, figure_mechanism(cfg), used)
+    return LinkageReportData(cfg, out_dir, runs, tables, qsm, summary, figure_mechanism(cfg), used,
+                             validation.read_validation(out_dir, cfg.mechanisms, cfg.sha256))
 
 
 # --------------------------------------------------------------------------
@@ -306,6 +311,9 @@ def make_tables(data: LinkageReportData, facts) -> dict:
                          for e in data.files],
                         note=f"read from the Parquet files of {data.out_dir} (each listed in its manifest.json "
                              "with the config's SHA-256; an MCAP recording of each run sits beside it)")
+    if data.validation:
+        from core.report.tables import validation_table
+        out["validation"] = validation_table(facts, data.validation, validation.COMMAND_DISPLAY)
     return out
 
 
@@ -343,6 +351,8 @@ def make_figures(data: LinkageReportData, folder: Path, progress: Progress | Non
     for m in cfg.mechanisms:
         makers[f"closing_{m}"] = lambda m=m: L.plot_closing_sequence(cfg.mechanisms[m], data.ksm[m].rows,
                                                                      title=f"Closing sequence: {m}")
+    if data.validation:
+        makers[validation.STEM] = validation.figure_maker(data.validation)
     written = {}
     with PdfPages(folder / "figures.pdf", metadata={"Title": "finger linkage report figures",
                                                     "CreationDate": None}) as pdf:
@@ -438,6 +448,7 @@ def render_html(data: LinkageReportData, facts, tables: dict, files: dict) -> st
                 "paper's Fig. 6); the paper's QSM, with the exact KSM solved at every QSM point. Exact zeros "
                 "(the start point) are not drawn.", "QSM error of each phalanx angle against the command", files),
         _table(tables["errors"]),
+        *validation.validation_section(data.validation, tables, files, _e, _figure, _table),
         "<h2>Data</h2>",
         f"<p>{facts['data.reused']} file(s) reused, {facts['data.computed']} computed by this build.</p>",
         _table(tables["data"]),

@@ -592,3 +592,44 @@ def design_map_facts(facts: Facts, mapdata) -> None:
     facts.add("map.no_contact", int((f["first_contact_rho0_m"].isna() & ~failed).sum()), ".0f", source=src)
     facts.add("map.second_first", int((f["second_phalanx_first"].astype(bool) & ~failed).sum()), ".0f",
               source=src)
+
+
+# --------------------------------------------------------------------------
+# Against MuJoCo (``core.report.validation``)
+# --------------------------------------------------------------------------
+def validation_table(facts: Facts, validation: dict, display: dict) -> Table:
+    """Largest MuJoCo - KSM differences per mechanism (``validate_<m>.parquet``), each cell a fact
+    ``validate.<m>.<what>``; ``display``: command column -> (symbol, unit, factor from SI)."""
+    rows = []
+    for m, v in validation.items():
+        df = v.table
+        sym, unit, f = display[v.command]
+        du = [abs(e["mujoco"] - e["ksm"]) for e in v.events if e["mujoco"] is not None and e["ksm"] is not None]
+        missing = sum(e["mujoco"] is None or e["ksm"] is None for e in v.events)
+        src = v.file
+        key = f"validate.{m}"
+        rel_dV = _col(df, "rel_dV")
+        rows.append([
+            m, str(len(df)),
+            facts.add(f"{key}.dq", _col(df, "max_abs_dq_rad").max(), ".1e", source=src),
+            facts.add(f"{key}.df", _col(df, "max_abs_df_N").max(), ".1e", source=src),
+            facts.add(f"{key}.dV", np.nanmax(rel_dV) if np.any(np.isfinite(rel_dV)) else None, ".1e",
+                      source=src),
+            facts.add(f"{key}.gap", _col(df, "loop_gap_m").max(), ".1e", scale=MM, source=src),
+            facts.add(f"{key}.dK", _col(df, "max_rel_dK").max(), ".1e", source=src),
+            f"{len(v.events)}" + (f" ({missing} unpaired)" if missing else ""),
+            facts.add(f"{key}.du", max(du) if du else None, ".1e", scale=f, source=src),
+            "yes" if (df["contact_state"] == df["mujoco_contact_state"]).all() else "NO",
+        ])
+    v0 = next(iter(validation.values()))
+    sym, unit, _ = display[v0.command]
+    note = ("Maxima over the grid points of each file. Δq: the tree joints' angles; Δf: the contact forces "
+            "(f_t, f_n) in the phalanx frames; ΔV/V: MuJoCo's mj_energyPos (less a torque actuator's −τ a) "
+            "against the tool's V where V is above rounding; loop gap: MuJoCo's cut-joint sites apart; ΔK_M: "
+            "relative to max |K_M| (MuJoCo's from a central difference of its forces); events: each KSM "
+            "event paired with MuJoCo's (same contact, same change), |Δ| of their commands; states: the "
+            "contact states at every grid point agree.")
+    return Table("MuJoCo against the KSM: largest differences per mechanism",
+                 ["mechanism", "points", "max |Δq| [rad]", "max |Δf| [N]", "max |ΔV|/V", "max loop gap [mm]",
+                  "max |ΔK_M| (rel.)", "events", f"max |Δ{sym}| of events [{unit}]", "same contact states"],
+                 rows, note)
