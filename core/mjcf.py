@@ -39,9 +39,14 @@ The model is the same compliant linkage, written for an independent engine:
   contact's line is also marked by sites ``line.<name>.o`` and ``.end`` (the
   segment's ends) on the phalanx, for an engine-side contact rule.
 
-Everything else is for the engine only: gravity 0, contacts disabled (the
-model has no geoms), small positive masses and joint damping for a fast
-relaxation, energy computation enabled (``<flag energy="enable"/>``), so that
+Everything else is for the engine only (it does not change the statics):
+gravity 0, contacts disabled (the model has no geoms), and the dynamics of a
+fast, stable relaxation (``relaxation_dynamics``): every joint's
+``armature`` = K_jj / w^2 and ``damping`` = 2 zeta K_jj / w, K_jj the
+diagonal stiffness of the model's energy at the export pose, so that every
+joint's own mode has the rate w (``RELAX_RATE``) and is critically damped,
+the bodies' own inertia negligible beside it, and the loop constraints stiff
+(``solref`` timeconst 2 timesteps), much faster than that rate, energy computation enabled (``<flag energy="enable"/>``), so that
 ``mj_energyPos`` gives the tool's V (``core.model.linkage.statics``) less
 the torque term. Units: m, rad, kg, s, N, N*m (``<compiler angle="radian"/>``).
 
@@ -60,10 +65,15 @@ import numpy as np
 
 from core.model.linkage.arrays import FRICTIONLESS, PRISMATIC, ROTARY, TORQUE
 
-BODY_MASS = 1e-3      # [kg] each moving body's mass: small but positive
-BODY_INERTIA = 1e-7   # [kg*m^2] about each axis, at the body's frame origin
-JOINT_DAMPING = 1e-4  # [N*m*s/rad] on every hinge, for a fast relaxation
+BODY_MASS = 1e-9      # [kg] each moving body's mass: positive, negligible beside the armatures
+BODY_INERTIA = 1e-12  # [kg*m^2] about each axis, at the body's frame origin
 TIMESTEP = 1e-4       # [s]
+RELAX_RATE = 200.0    # [rad/s] each joint's own mode: w * TIMESTEP = 0.02, stable and resolved
+DAMPING_RATIO = 1.0   # critical damping of each joint's own mode
+STIFFNESS_FLOOR = 1e-3  # K_jj below this fraction of the largest is raised to it (a joint with no spring)
+FD_STEP = 1e-6        # [rad] or [m]: central-difference step of the diagonal stiffness
+LOOP_SOLREF = (2 * TIMESTEP, 1.0)  # [s, 1] the loop constraints' time constant (MuJoCo's smallest) and damping ratio
+LOOP_SOLIMP = (0.99, 0.999, 0.001, 0.5, 2.0)  # their impedance: stiff from the start
 _KIND = {PRISMATIC: "prismatic", ROTARY: "rotary", TORQUE: "torque"}
 
 
@@ -103,6 +113,51 @@ def unloaded_command(lk, q) -> float:
     return 0.0
 
 
+def open_tree_energy(lk, q, u: float, state, pts) -> float:
+    """The model's energy [J] at tree angles q [rad] with the loops left open (their joints'
+    angles a = W q + w0 still): the terms of ``core.model.linkage.statics`` on the open tree's
+    poses, for ``relaxation_dynamics``' diagonal stiffness only. A frictionless contact's term
+    is the one at its slider's optimum, 1/2 k_c delta^2."""
+    theta, origin = body_poses(lk, q)
+
+    def world(b, xy):
+        return origin[b] + _rot(theta[b]) @ xy
+
+    a = joint_angles(lk, q)
+    V = 0.5 * float(np.sum(lk.k_joint * (a - lk.rest_joint) ** 2))
+    kind, idx = int(lk.act_kind[0]), int(lk.act_index[0])
+    if kind == ROTARY:
+        V += 0.5 * lk.act_k[0] * (a[idx] - u) ** 2
+    for sp in range(lk.sp_k.shape[0]):
+        k, l0 = (lk.act_k[0], u) if kind == PRISMATIC and sp == idx else (lk.sp_k[sp], lk.sp_len0[sp])
+        ends = [world(lk.sp_body[sp, e], lk.sp_pt[sp, e]) for e in range(2)]
+        V += 0.5 * k * (float(np.hypot(*(ends[0] - ends[1]))) - l0) ** 2
+    for c in np.flatnonzero(state):
+        b = int(lk.ct_body[c])
+        if lk.ct_model[c] == FRICTIONLESS:
+            n = _rot(theta[b]) @ lk.ct_n[c]
+            V += 0.5 * lk.ct_k[c] * float(n @ (world(b, lk.ct_o[c]) - lk.ct_anchor[c])) ** 2
+        else:
+            V += 0.5 * lk.ct_k[c] * float(np.sum((world(b, pts[c]) - lk.ct_anchor[c]) ** 2))
+    return V
+
+
+def relaxation_dynamics(lk, q, u: float, state, pts) -> tuple[np.ndarray, np.ndarray]:
+    """(armature [kg*m^2], damping [N*m*s/rad]) of each tree joint: K_jj / w^2 and
+    2 zeta K_jj / w, K_jj = d2V/dq_j2 of ``open_tree_energy`` at q (central difference),
+    raised to STIFFNESS_FLOOR of the largest. A slider's are the same with K = k_c."""
+    q = np.asarray(q, float)
+    V0 = open_tree_energy(lk, q, u, state, pts)
+    K = np.zeros(q.size)
+    for j in range(q.size):
+        e = np.zeros(q.size)
+        e[j] = FD_STEP
+        K[j] = (open_tree_energy(lk, q + e, u, state, pts) - 2 * V0
+                + open_tree_energy(lk, q - e, u, state, pts)) / FD_STEP ** 2
+    K = np.maximum(K, STIFFNESS_FLOOR * max(float(np.max(K)), 1e-300))
+    return K / RELAX_RATE ** 2, 2 * DAMPING_RATIO * K / RELAX_RATE
+
+
 def _f(x: float) -> str:
     """A number, written so that it reads back exactly."""
     x = float(x)
@@ -134,6 +189,7 @@ def export_mjcf(compiled, command: float | None = None, *, q=None, contact_state
     u = unloaded_command(lk, q) if command is None else float(command)
     theta, origin = body_poses(lk, q)
     bodies = names.bodies
+    armature, damping = relaxation_dynamics(lk, q, u, state, pts)
 
     root = ET.Element("mujoco", model=f"finger_{compiled.name}")
     root.append(ET.Comment(
@@ -147,7 +203,6 @@ def export_mjcf(compiled, command: float | None = None, *, q=None, contact_state
     opt = ET.SubElement(root, "option", gravity="0 0 0", timestep=_f(TIMESTEP), integrator="implicitfast")
     ET.SubElement(opt, "flag", energy="enable", contact="disable")
     default = ET.SubElement(root, "default")
-    ET.SubElement(default, "joint", damping=_f(JOINT_DAMPING))
     ET.SubElement(default, "site", size="0.001")
 
     custom = ET.SubElement(root, "custom")
@@ -170,7 +225,8 @@ def export_mjcf(compiled, command: float | None = None, *, q=None, contact_state
                       diaginertia=_v(BODY_INERTIA, BODY_INERTIA, BODY_INERTIA))
         hinge = dict(name=names.tree_joints[j], type="hinge",
                      pos=_v(lk.tj_cpt[j, 0], lk.tj_cpt[j, 1], 0.0),
-                     axis=_v(0.0, 0.0, lk.tj_sign[j]), ref=_f(q[j]))
+                     axis=_v(0.0, 0.0, lk.tj_sign[j]), ref=_f(q[j]),
+                     armature=_f(armature[j]), damping=_f(damping[j]))
         if lk.k_joint[j] != 0.0:
             hinge.update(stiffness=_f(lk.k_joint[j]), springref=_f(lk.rest_joint[j]))
         ET.SubElement(body, "joint", **hinge)
@@ -196,7 +252,9 @@ def export_mjcf(compiled, command: float | None = None, *, q=None, contact_state
             ET.SubElement(slider, "inertial", pos="0 0 0", mass=_f(BODY_MASS),
                           diaginertia=_v(BODY_INERTIA, BODY_INERTIA, BODY_INERTIA))
             ET.SubElement(slider, "joint", name=f"slide.{cn}", type="slide",
-                          axis=_v(lk.ct_t[c, 0], lk.ct_t[c, 1], 0.0), ref=_f(s_foot))
+                          axis=_v(lk.ct_t[c, 0], lk.ct_t[c, 1], 0.0), ref=_f(s_foot),
+                          armature=_f(lk.ct_k[c] / RELAX_RATE ** 2),
+                          damping=_f(2 * DAMPING_RATIO * lk.ct_k[c] / RELAX_RATE))
             ET.SubElement(slider, "site", name=f"contact.{cn}", pos="0 0 0")
         else:
             site(b, f"contact.{cn}", pts[c] if state[c] else lk.ct_o[c])
@@ -226,7 +284,8 @@ def export_mjcf(compiled, command: float | None = None, *, q=None, contact_state
         jn = names.cut_joints[c]
         a = site(lk.cut_a[c], f"cut.{jn}.a", lk.cut_apt[c])
         b = site(lk.cut_b[c], f"cut.{jn}.b", lk.cut_bpt[c])
-        ET.SubElement(equality, "connect", name=jn, site1=a, site2=b)
+        ET.SubElement(equality, "connect", name=jn, site1=a, site2=b, solref=_v(*LOOP_SOLREF),
+                      solimp=_v(*LOOP_SOLIMP))
         J = m + c
         if lk.k_joint[J] != 0.0:
             fixed(f"joint.{jn}", lk.W[J], lk.k_joint[J], lk.rest_joint[J] - lk.w0[J])

@@ -314,3 +314,28 @@ def test_torque_actuator_is_a_motor_on_the_joint_angle(tmp_path):
     assert cols["contact_state"] == cols["mujoco_contact_state"]
     assert all(abs(e["mujoco"] - e["ksm"]) < 1e-9 for e in events)
     assert max(cols["contact_state"]) > 0  # the sweep reaches contacts
+
+
+@pytest.mark.parametrize("path,name,u,tol", [("configs/paper.yaml", "a", 0.030, 1e-5),
+                                             ("configs/three-phalanx.yaml", "frictionless", 1.7, 1e-3)])
+def test_dynamic_relaxation_settles_at_the_ksm(path, name, u, tol):
+    """mj_step with the exported masses, armatures and damping (core.mjcf.relaxation_dynamics)
+    from the KSM's equilibrium offset by 0.01 rad per hinge settles near it within 0.2 s
+    (2000 steps), stable with rigid contacts: the gap left is the loop constraints' softness."""
+    cfg, cl = _compiled(path, name)
+    lk = cl.linkage
+    m, C = lk.tj_parent.shape[0], lk.ct_body.shape[0]
+    row = ksm_rows(lk, cl.q_closed, cl.mode_sign, np.array([u]))[-1]
+    q, mask = row[ksm.R_Q:ksm.R_Q + m], int(row[ksm.R_STATE])
+    assert mask != 0  # in contact
+    model, d = _model(export_mjcf(cl, u, q=q, contact_state=[(mask >> c) & 1 for c in range(C)],
+                                  contact_pt=row[ksm.R_Q + m:].reshape(C, 2)))
+    adr = tree_joint_qposadr(model, cl)
+    d.qpos[adr] = q + 0.01
+    while d.time < 0.2:
+        mujoco.mj_step(model, d)
+    eq = d.efc_type == mujoco.mjtConstraint.mjCNSTR_EQUALITY
+    assert np.all(np.isfinite(d.qpos))
+    assert np.max(np.abs(d.qpos[adr] - q)) < tol
+    assert np.max(np.abs(d.efc_pos[eq])) < 1e-6  # [m]
+    assert np.max(np.abs(d.qvel)) < 100 * tol  # [rad/s, m/s]: settling
