@@ -52,14 +52,15 @@ def command():
 @click.option("--load", is_flag=True,
               help="Load the written model with MuJoCo and print its size (needs finger[mujoco]).")
 def mjcf(config, mechanism, command_text, output, overwrite, load):
-    """Write mechanism M of a linkage CONFIG as a MuJoCo MJCF model (FILE.xml):
-    hinges whose qpos is the tool's q, loops as equality constraints, springs and
-    the actuator as tendon springs, at the rest configuration (docs/mujoco.md).
+    """Write mechanism M of a linkage CONFIG (or of the paper's config, laid out as a
+    linkage) as a MuJoCo MJCF model (FILE.xml): hinges whose qpos is the tool's q,
+    loops as equality constraints, springs, the actuator and the contacts as tendon
+    springs, at the rest configuration (docs/mujoco.md).
     Writing needs no MuJoCo; --load does.
 
     \b
     Example:
-      finger export mjcf configs/paper-linkage.yaml -m a --command 25mm -o a.xml
+      finger export mjcf configs/paper.yaml -m a --command 25mm -o a.xml
     """
     mujoco = require_mujoco("finger export mjcf --load") if load else None
     from core.config import parse_quantity

@@ -21,14 +21,14 @@ from cli.options import config_argument, mechanism_option, output_options, resol
               help="Commands of the grid, from the config's sweep start to its stop.")
 @output_options
 def command(config, mechanisms, engine, points, out, overwrite):
-    """Compare the KSM of a linkage CONFIG with MuJoCo's statics of the exported
+    """Compare the KSM of a linkage CONFIG (or of the paper's) with MuJoCo's statics of the exported
     model at a coarse grid of the command, MuJoCo following the sweep on its own
     (its contact events from its own geometry and forces): angles, contact forces,
     energy, loop gap, K_M, events (docs/mujoco.md). Writes validate_<mechanism>.parquet.
 
     \b
     Example:
-      finger validate configs/paper-linkage.yaml --engine mujoco -m a -o out
+      finger validate configs/paper.yaml --engine mujoco -m a -o out
     """
     mujoco = require_mujoco(f"finger validate --engine {engine}")
     import hashlib

@@ -198,7 +198,8 @@ def export_mjcf(compiled, command: float | None = None, *, q=None, contact_state
         "angle (hinge axis (0, 0, sign_j), ref = q_j at the export pose). Tendon lengths: "
         "spatial = the spring's length [m]; fixed = a - w0 [rad] of the joint's angle "
         "a = W q + w0. mj_energyPos = V of the tool (statics.py) except a torque actuator's "
-        "-torque * a. "))
+        "-torque * a, with each frictionless contact's slider at its optimum (the foot of the "
+        "object point on the contact line). Contact springs: stiffness k_c established, 0 not. "))
     ET.SubElement(root, "compiler", angle="radian", autolimits="true")
     opt = ET.SubElement(root, "option", gravity="0 0 0", timestep=_f(TIMESTEP), integrator="implicitfast")
     ET.SubElement(opt, "flag", energy="enable", contact="disable")
