@@ -147,9 +147,9 @@ def test_frictionless_slider_is_the_line_depth():
                                    contact_pt=row[ksm.R_Q + m:].reshape(C, 2)))
     pose(model, d, cl, q)
     from core.model.linkage import points
-    depth = points.evaluate(lk, row[None], cl.mode_sign)[0]
-    at = sum(w for k, w in points.layout(lk).items() if list(points.layout(lk)).index(k) <
-             list(points.layout(lk)).index("contact"))
+    depth = points.evaluate(lk, row[None], cl.mode_sign)[0]  # per contact (x, y, f_t, f_n, depth)
+    blocks = list(points.layout(lk))
+    at = sum(list(points.layout(lk).values())[:blocks.index("contact")])
     for c in np.flatnonzero(state):
         n, k_c = cl.names.contacts[c], lk.ct_k[c]
         t = model.tendon(f"contact.{n}").id
