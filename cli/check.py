@@ -28,8 +28,7 @@ def command(config, mechanisms):
     Example:
       finger check configs/paper.yaml
     """
-    from core.config import load_config
-    from core.linkage_config import is_linkage_file
+    from core.config import is_linkage_file, load_config
     from core.studies import PAPER_WORKSPACE, check_config, step_label
 
     if is_linkage_file(config):

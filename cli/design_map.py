@@ -79,7 +79,8 @@ def command(config, varies, base, scheduler, serial, workers, chunk_size, figure
     from core import __version__
     from core import design_map as dm
     from core.config import load_config
-    from core.linkage_config import is_linkage_file, load_linkage_config
+    from core.config import is_linkage_file
+    from core.linkage_config import load_linkage_config
 
     if serial and scheduler:
         raise click.UsageError("--serial and --scheduler exclude each other")

@@ -71,8 +71,7 @@ def command(config, mechanism, steps, variants, variant_runs, out, overwrite):
       finger error-study configs/paper.yaml -m c --steps 0.2mm,20um -o outputs/c
       finger error-study --steps 0.2mm,20um,2um --variants paper,event,corrector,heun,event+corrector
     """
-    from core.config import load_config
-    from core.linkage_config import is_linkage_file
+    from core.config import is_linkage_file, load_config
     from core.studies import default_config_path, error_study, error_study_ticks
 
     if config is not None and is_linkage_file(config):

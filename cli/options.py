@@ -5,7 +5,7 @@ Every command reads the global settings (``-v/-q``, ``--debug``, ``-o``,
 ``say`` (silent with ``-q``) and shows progress through ``progress_bar``
 (silent with ``-q`` or when stderr is not a terminal).
 
-Quantities on the command line accept units, parsed by pint through
+Quantities on the command line accept units, parsed by
 ``core.config.parse_quantity``: ``20um``, ``0.02 mm``, ``2e-5 m``. A bare
 number takes the option's documented default unit.
 """
@@ -115,8 +115,7 @@ class StepList(QuantityList):
         return [self._step(item, param, ctx) for item in items]
 
     def _step(self, item, param, ctx):
-        from core.config import ANGLE, QuantityError, parse_quantity
-        from core.linkage_config import TORQUE
+        from core.config import ANGLE, TORQUE, QuantityError, parse_quantity
 
         try:
             return parse_quantity(item, "length", "mm")

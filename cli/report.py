@@ -44,7 +44,7 @@ def command(config, out, overwrite):
       finger report configs/paper.yaml -o outputs/paper
       finger report configs/three-phalanx.yaml -o outputs/three
     """
-    from core.linkage_config import is_linkage_file
+    from core.config import is_linkage_file
     from core.studies import default_config_path
 
     folder, overwrite = resolve_output(out, overwrite)

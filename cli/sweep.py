@@ -82,8 +82,7 @@ def command(config, mechanisms, model, steps, variant, switching, out, overwrite
       finger sweep configs/paper.yaml -m a --model qsm --step 0.2mm,20um
       finger sweep configs/paper.yaml -m a --model qsm --step 0.2mm --variant event+corrector
     """
-    from core.config import load_config
-    from core.linkage_config import is_linkage_file
+    from core.config import is_linkage_file, load_config
     from core.studies import planned_sweep_files, sweep_study
 
     steps = [s for group in steps for s in group]

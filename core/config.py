@@ -1,7 +1,7 @@
 """Study configuration: read a YAML file, parse its quantities, validate them.
 
 A config (``configs/paper.yaml``, documented in ``configs/README.md``) states
-every quantity with its unit, as a string pint can read: ``"6 mm"``,
+every quantity with its unit, as a string ``core.units`` reads: ``"6 mm"``,
 ``"134.5 deg"``, ``"1 N*mm/rad"``, ``"1e3 N/m"``. ``load_config`` checks each
 quantity's dimension and converts it to SI floats: lengths [m], angles [rad],
 torsional stiffnesses [N*m/rad], linear stiffnesses [N/m]. Anything wrong is
@@ -19,18 +19,16 @@ import os
 import re
 import reprlib
 from dataclasses import dataclass, fields
+from fractions import Fraction
 from functools import lru_cache
 from pathlib import Path
 from typing import Any, NoReturn
 
 import numpy as np
-import pint
 import yaml
 
+from core import units
 from core.model.design import FingerDesign
-
-#: The one unit registry of the project (pint registries do not mix).
-ureg = pint.UnitRegistry()
 
 
 # --- quantities --------------------------------------------------------------
@@ -65,6 +63,8 @@ TORSIONAL_STIFFNESS = Dimension("torsional stiffness", "N*m/rad", "1 N*mm/rad", 
 LINEAR_STIFFNESS = Dimension("linear stiffness", "N/m", "1e3 N/m", 1e15, 0.0,
                              "at most 1e15 N/m")
 DIMENSIONS = {d.name: d for d in (LENGTH, ANGLE, TORSIONAL_STIFFNESS, LINEAR_STIFFNESS)}
+#: The command of a linkage driven by a torque (``core.linkage_config``).
+TORQUE = Dimension("torque", "N*m", "0.05 N*m")
 
 
 class QuantityError(ValueError):
@@ -102,31 +102,37 @@ def parse_quantity(text: Any, dimension: Dimension | str,
 
 @lru_cache(maxsize=4096)
 def _parse_hashable(text, dim: Dimension, default_unit: str | None, bound: str | None) -> float:
-    """``_parse`` remembered: pint takes ~0.3 ms a quantity, and configs repeat theirs."""
+    """``_parse`` remembered: configs repeat their quantities."""
     return _parse(text, dim, default_unit, bound)
 
 
 def _parse(text: Any, dim: Dimension, default_unit: str | None, bound: str | None) -> float:
-    quantity = _quantity(text, dim)
-    if quantity.unitless:
+    magnitude, unit = _quantity(text, dim)
+    if unit is None:
         if default_unit is None:
             raise QuantityError(f"has no unit: expected {dim.describe()}", text, dim)
-        quantity = ureg.Quantity(quantity.magnitude, default_unit)
-    if quantity.to_root_units().units != _root_units(dim.si):
+        unit = units.parse_unit(default_unit)
+    si = _si_unit(dim.si)
+    if unit.dim != si.dim:
         raise QuantityError(f"expected {dim.describe()}", text, dim)
-    value = _si_value(quantity, text, dim)
-    if dim is not ANGLE and quantity.units != ureg.Unit(dim.si):
+    value = _si_value(magnitude, unit, si, text, dim)
+    if dim is not ANGLE and unit.factor != si.factor:
         value = float(f"{value:.15g}")
     _check_bounds(value, text, dim, bound)
     return value
 
 
-def _si_value(quantity: pint.Quantity, text: Any, dim: Dimension) -> float:
-    """The magnitude of ``quantity`` in ``dim``'s SI unit, finite."""
-    try:
-        value = float(quantity.to(dim.si).magnitude)
-    except (OverflowError, ZeroDivisionError):  # an integer too large for a float
-        value = math.inf
+def _si_value(magnitude, unit: units.Unit, si: units.Unit, text: Any, dim: Dimension) -> float:
+    """``magnitude`` [unit] in ``dim``'s SI unit, finite. An angle is the float magnitude
+    times the float factor (134.5 deg is 134.5 * (pi / 180)); any other quantity the
+    float nearest the exact product."""
+    if dim is ANGLE and not isinstance(magnitude, float):
+        try:
+            value = float(magnitude) * float(unit.factor / si.factor)
+        except OverflowError:
+            value = math.inf
+    else:
+        value = units.magnitude_in(magnitude, unit, si)
     if not math.isfinite(value):
         raise QuantityError(f"is not finite: expected {dim.describe()}", text, dim)
     return value
@@ -145,15 +151,15 @@ def _check_bounds(value: float, text: Any, dim: Dimension, bound: str | None) ->
 #: Longest quantity text read; a unit expression is a few words.
 MAX_QUANTITY_TEXT = 100
 #: Exponents a unit expression may use ("m**2", "N*m^-1"): small literal numbers,
-#: at most this many of them; pint evaluates powers of integers exactly, so
-#: "10**10**10" would run for minutes.
+#: at most this many of them (powers of exact fractions are exact: "m**10**10"
+#: would run for minutes).
 MAX_POWERS, MAX_EXPONENT = 3, 12
 _POWER = re.compile(r"\*\*|\^")
 _EXPONENT = re.compile(r"\s*\(?\s*[-+]?\d+(\.\d*)?\s*\)?")
 
 
 def _expression_problem(text: str) -> str | None:
-    """Why pint should not evaluate ``text`` (too long, a power chain), or None."""
+    """Why ``text`` is not evaluated (too long, a power chain), or None."""
     if len(text) > MAX_QUANTITY_TEXT:
         return f"is longer than {MAX_QUANTITY_TEXT} characters"
     powers = list(_POWER.finditer(text))
@@ -169,30 +175,31 @@ def _expression_problem(text: str) -> str | None:
     return None
 
 
-def _quantity(text: Any, dim: Dimension) -> pint.Quantity:
-    """``text`` (a string or a real number) as a pint quantity with a real magnitude."""
+def _quantity(text: Any, dim: Dimension) -> tuple[Fraction | float, units.Unit | None]:
+    """``text`` (a string or a real number) as (magnitude, unit); the unit is None for a
+    bare number."""
     if isinstance(text, bool) or not isinstance(text, (str, numbers.Real)):
         raise QuantityError(f"expected {dim.describe()}", text, dim)
-    if isinstance(text, str) and not text.strip():
+    if not isinstance(text, str):
+        value = float(text)
+        return (Fraction(value) if math.isfinite(value) else value), None
+    if not text.strip():
         raise QuantityError(f"is empty: expected {dim.describe()}", text, dim)
-    problem = _expression_problem(text) if isinstance(text, str) else None
+    problem = _expression_problem(text)
     if problem:
         raise QuantityError(f"{problem}: expected {dim.describe()}", text, dim)
     try:
-        quantity = ureg.Quantity(text)
-    except Exception as exc:  # pint's parser raises many types for bad input
-        reason = " ".join(str(exc).split())
-        raise QuantityError(f"cannot be read ({reason}): expected {dim.describe()}",
+        magnitude, unit, written = units.parse(text)
+    except units.UnitError as exc:
+        raise QuantityError(f"cannot be read ({exc}): expected {dim.describe()}",
                             text, dim) from None
-    if not isinstance(quantity.magnitude, numbers.Real):
-        raise QuantityError(f"expected {dim.describe()}", text, dim)
-    return quantity
+    return magnitude, (unit if written else None)
 
 
 @lru_cache(maxsize=None)
-def _root_units(unit: str) -> Any:
-    """The root units of ``unit``; radians are kept, so angles stay distinct."""
-    return ureg.Quantity(1.0, unit).to_root_units().units
+def _si_unit(unit: str) -> units.Unit:
+    """The unit of an SI unit text ("N*m/rad")."""
+    return units.parse_unit(unit)
 
 
 # --- errors ------------------------------------------------------------------
@@ -385,6 +392,24 @@ def load_config(path: str | os.PathLike) -> StudyConfig:
         sweep=sweep, qsm_steps=steps, drawing=Drawing(base["geometry"]["n"]),
         qsm_variant=variant, report_variants=report_variants,
     )
+
+
+def is_linkage_document(data: Any) -> bool:
+    """Whether a parsed YAML document is a linkage description (it has ``linkage:``)."""
+    return isinstance(data, dict) and "linkage" in data
+
+
+def is_linkage_file(path) -> bool:
+    """Whether the config file at ``path`` describes a linkage (a top-level ``linkage:``;
+    ``core.linkage_config`` reads those).
+
+    Unreadable or malformed files answer False: the paper-config loader then reports them.
+    """
+    try:
+        file = str(path)
+        return is_linkage_document(_parse_yaml(_decode(_read_bytes(file), file), file))
+    except ConfigError:
+        return False
 
 
 def _read_bytes(file: str) -> bytes:

@@ -34,6 +34,8 @@ from __future__ import annotations
 import json
 import math
 import re
+from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -136,6 +138,9 @@ VARIANT_COLUMNS: dict[str, tuple[pa.DataType, str, str]] = {
                                       "NaN when fewer than two remain"),
 }
 
+#: The numpy type of each Arrow type of these tables.
+NUMPY_TYPES = {_F: np.float64, _I8: np.int8, _I32: np.int32, _I64: np.int64, _B: np.bool_}
+
 CONFIG_KEY, PROVENANCE_KEY = b"finger.config", b"finger.provenance"
 DIAGNOSTICS_KEY = b"finger.diagnostics"
 
@@ -160,7 +165,7 @@ def run_columns(sweep, reference=None) -> dict[str, np.ndarray]:
         elif name == "contact_state":
             cols[name] = state
         else:
-            cols[name] = np.asarray(c[name]).astype(COLUMNS[name][0].to_pandas_dtype(), copy=False)
+            cols[name] = np.asarray(c[name]).astype(NUMPY_TYPES[COLUMNS[name][0]], copy=False)
     if reference is not None:
         r = reference.columns
         if len(reference) != n or not np.array_equal(r["rho0"], c["rho0"]):
@@ -170,6 +175,74 @@ def run_columns(sweep, reference=None) -> dict[str, np.ndarray]:
                     err_theta_p=c["theta_p"] - r["theta_p"], err_theta_q=c["theta_q"] - r["theta_q"],
                     err_rho=c["rho"] - r["rho"])
     return cols
+
+
+#: Rows of a run written at a time (one Parquet row group): a long run's table is never
+#: held whole, only its sweep rows.
+CHUNK_ROWS = 65_536
+
+
+class RowColumns(Mapping):
+    """The named columns of sweep rows (``core.model.api.Sweep.columns``): the row
+    columns as views of ``rows``, the derived ones (``core.model.points.evaluate``,
+    row by row) computed on first use. A Sweep holding these instead of its derived
+    columns is 8 floats a row; ``sweep_part`` evaluates only the part being written."""
+
+    def __init__(self, rows: np.ndarray, p: np.ndarray, derived: np.ndarray | None = None):
+        self.rows, self.p, self._derived = np.ascontiguousarray(rows), p, derived
+
+    def __iter__(self):
+        from core.model.api import COLUMN_UNITS
+        return iter(COLUMN_UNITS)
+
+    def __len__(self):
+        from core.model.api import COLUMN_UNITS
+        return len(COLUMN_UNITS)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        from core.model.api import ROW_COLUMNS
+        from core.model.points import DERIVED_COLUMNS, evaluate
+
+        if name in ROW_COLUMNS:
+            return self.rows[:, list(ROW_COLUMNS).index(name)]
+        if name not in DERIVED_COLUMNS:
+            raise KeyError(name)
+        if self._derived is None:
+            self._derived = evaluate(self.rows, self.p)
+        return self._derived[:, list(DERIVED_COLUMNS).index(name)]
+
+    def part(self, which) -> "RowColumns":
+        """The columns of the rows ``which`` (a slice or indices); derived ones already
+        computed are kept, the others are computed for these rows only."""
+        derived = None if self._derived is None else self._derived[which]
+        return RowColumns(self.rows[which], self.p, derived)
+
+
+def lazy_sweep(kind: str, p: np.ndarray, rows: np.ndarray):
+    """A ``core.model.api.Sweep`` of ``rows`` whose derived columns are computed on use."""
+    from core.model.api import Sweep
+    return Sweep(kind, p, rows, RowColumns(rows, p))
+
+
+def sweep_part(sweep, which):
+    """The rows ``which`` (a slice or indices) of a Sweep, as a Sweep."""
+    from core.model.api import Sweep
+
+    if isinstance(sweep.columns, RowColumns):
+        columns = sweep.columns.part(which)
+        return Sweep(sweep.kind, sweep.design, columns.rows, columns)
+    return Sweep(sweep.kind, sweep.design, sweep.rows[which],
+                 {k: np.asarray(v)[which] for k, v in sweep.columns.items()})
+
+
+def run_column_chunks(sweep, reference=None, rows: int = CHUNK_ROWS):
+    """``run_columns`` of consecutive parts of at most ``rows`` rows, in order."""
+    for start in range(0, len(sweep), rows):
+        part = slice(start, min(start + rows, len(sweep)))
+        cols = run_columns(sweep_part(sweep, part),
+                           None if reference is None else sweep_part(reference, part))
+        cols["step_index"] += start
+        yield cols
 
 
 # --- Parquet -----------------------------------------------------------------
@@ -197,7 +270,7 @@ def described_table(columns: dict, *, config_yaml: str, provenance: dict,
     for name, (values, dtype, unit, description) in columns.items():
         fields.append(pa.field(name, dtype, nullable=False,
                                metadata={b"unit": unit.encode(), b"description": description.encode()}))
-        arrays.append(pa.array(np.asarray(values), type=dtype))
+        arrays.append(arrow_array(values, dtype))
     meta = {CONFIG_KEY: config_yaml.encode(),
             PROVENANCE_KEY: json.dumps(provenance, sort_keys=True).encode()}
     if diagnostics is not None:
@@ -205,14 +278,53 @@ def described_table(columns: dict, *, config_yaml: str, provenance: dict,
     return pa.Table.from_arrays(arrays, schema=pa.schema(fields, metadata=meta))
 
 
+def arrow_array(values, dtype: pa.DataType) -> pa.Array:
+    """``values`` as an Arrow array of ``dtype``, made from numpy buffers (``pa.array``
+    imports pandas to inspect a numpy array). Raises TypeError for a lossy conversion."""
+    values = np.asarray(values)
+    n = len(values)
+    if pa.types.is_string(dtype):
+        data = [str(v).encode() for v in values.tolist()]
+        offsets = np.zeros(n + 1, dtype=np.int32)
+        np.cumsum([len(d) for d in data], out=offsets[1:])
+        return pa.Array.from_buffers(dtype, n, [None, pa.py_buffer(offsets), pa.py_buffer(b"".join(data))])
+    if pa.types.is_boolean(dtype):
+        bits = np.packbits(values.astype(bool), bitorder="little")
+        return pa.Array.from_buffers(dtype, n, [None, pa.py_buffer(bits)])
+    if dtype not in NUMPY_TYPES:
+        return pa.array(values, type=dtype)
+    converted = np.ascontiguousarray(values, dtype=NUMPY_TYPES[dtype])
+    if values.dtype.kind == "f" and converted.dtype.kind != "f" \
+            and not np.array_equal(converted, values):
+        raise TypeError(f"values are not {dtype}: {values[:3]!r}...")
+    return pa.Array.from_buffers(dtype, n, [None, pa.py_buffer(converted)])
+
+
 def write_parquet(path: str | Path, columns: dict[str, np.ndarray], *, config_yaml: str,
                   provenance: dict, diagnostics: dict | None = None) -> int:
     """Write ``columns`` as a Parquet file at ``path``; returns the row count.
     ``diagnostics`` (JSON-able) goes to the schema metadata key ``finger.diagnostics``."""
-    table = arrow_table(columns, config_yaml=config_yaml, provenance=provenance,
-                        diagnostics=diagnostics)
-    pq.write_table(table, str(path), compression="zstd")
-    return table.num_rows
+    return write_parquet_chunks(path, [columns], config_yaml=config_yaml,
+                                provenance=provenance, diagnostics=diagnostics)
+
+
+def write_parquet_chunks(path: str | Path, chunks, *, config_yaml: str, provenance: dict,
+                         diagnostics: dict | None = None) -> int:
+    """``write_parquet`` of a table given as consecutive parts (dicts of the same columns),
+    one row group each, so that only one part is in memory at a time; returns the row count."""
+    writer, rows = None, 0
+    try:
+        for columns in chunks:
+            table = arrow_table(columns, config_yaml=config_yaml, provenance=provenance,
+                                diagnostics=diagnostics)
+            if writer is None:
+                writer = pq.ParquetWriter(str(path), table.schema, compression="zstd")
+            writer.write_table(table)
+            rows += table.num_rows
+    finally:
+        if writer is not None:
+            writer.close()
+    return rows
 
 
 def parquet_units(path: str | Path) -> dict[str, str]:
@@ -408,7 +520,8 @@ def literals(values: np.ndarray) -> list[str]:
 
 
 def _state_messages(columns: dict[str, np.ndarray], rows: np.ndarray):
-    """``finger.State`` messages of the selected rows: every column of the table."""
+    """``finger.State`` messages of the selected rows (positions in ``columns``): every
+    column of the table."""
     template = _JsonTemplate({name: slot(name) for name in columns})
     return template.messages({n: literals(np.asarray(columns[n])[rows]) for n in columns})
 
@@ -418,14 +531,14 @@ def _matrix_slots(name: str) -> list:
 
 
 def _stiffness_messages(columns, terms: np.ndarray, rows: np.ndarray):
-    """``finger.Stiffness`` messages of the selected rows; ``terms`` is
-    ``stiffness_terms_rows`` of those rows, (n, 5, 2, 2) [N*m/rad]."""
+    """``finger.Stiffness`` messages of the selected rows (positions in ``columns``);
+    ``terms`` is ``stiffness_terms_rows`` of those rows, (n, 5, 2, 2) [N*m/rad]."""
     doc = {"step_index": slot("step_index"), "rho0": slot("rho0")}
     doc.update({name: _matrix_slots(name) for name in (*STIFFNESS_TERMS, "K_M")})
     doc["T"] = [slot("T_p"), slot("T_1")]
     mats = dict(zip(STIFFNESS_TERMS, np.moveaxis(terms, 1, 0)))
     mats["K_M"] = terms.sum(axis=1)
-    values = {"step_index": literals(rows.astype(np.int64)),
+    values = {"step_index": literals(columns["step_index"][rows]),
               "rho0": literals(columns["rho0"][rows]),
               "T_p": literals(columns["T_p"][rows]), "T_1": literals(columns["T_1"][rows])}
     for name, m in mats.items():
@@ -510,7 +623,7 @@ def scene_points(columns, p: np.ndarray, rows: np.ndarray, distal_length: float)
 
 
 def _scene_messages(columns, p: np.ndarray, rows: np.ndarray, period: int, distal_length: float):
-    """``foxglove.SceneUpdate`` messages of the selected rows."""
+    """``foxglove.SceneUpdate`` messages of the selected rows (positions in ``columns``)."""
     points = scene_points(columns, p, rows, distal_length)
     values = {}
     for name, xy in points.items():
@@ -522,7 +635,7 @@ def _scene_messages(columns, p: np.ndarray, rows: np.ndarray, period: int, dista
             values[f"color_{name}"] = [colors[bool(s >= needs)] for s in state.tolist()]
     values["label"] = [json.dumps(f"rho0 = {r * 1e3:.4f} mm, {_STATE_NAMES.get(s, s)}")
                        for r, s in zip(columns["rho0"][rows].tolist(), state.tolist())]
-    stamps = rows.astype(np.int64) * period
+    stamps = columns["step_index"][rows] * period
     values["sec"] = literals(stamps // 1_000_000_000)
     values["nsec"] = literals(stamps % 1_000_000_000)
     return _JsonTemplate(scene_document()).messages(values)
@@ -531,27 +644,50 @@ def _scene_messages(columns, p: np.ndarray, rows: np.ndarray, period: int, dista
 MCAP_BLOCK = 500  # frames whose messages are built at once
 
 
-def write_mcap(path: str | Path, columns: dict[str, np.ndarray], rows_psi: np.ndarray,
-               p: np.ndarray, *, config_yaml: str, config_text: str, config_name: str,
-               provenance: dict, distal_length: float, tool: str,
-               diagnostics: dict | None = None) -> dict:
+@dataclass
+class Frames:
+    """The rows of a run its recording shows (``frame_rows``): their ``run_columns``
+    (``step_index`` = their row numbers in the run), their sweep rows (``ksm.C_*``),
+    the stride and the run's row count."""
+
+    columns: dict
+    sweep_rows: np.ndarray
+    stride: int
+    rows: int
+
+
+def mcap_frames(sweep, reference=None) -> Frames:
+    """The ``Frames`` of a run (``core.model.api.Sweep``, with its KSM reference): only
+    these rows' derived columns are computed."""
+    from core.model.ksm import C_EVENT
+
+    rows, stride = frame_rows(sweep.rows[:, C_EVENT] != 0.0)
+    columns = run_columns(sweep_part(sweep, rows),
+                          None if reference is None else sweep_part(reference, rows))
+    columns["step_index"] = rows.astype(np.int64)
+    return Frames(columns, np.ascontiguousarray(sweep.rows[rows]), stride, len(sweep))
+
+
+def write_mcap(path: str | Path, frames: Frames, p: np.ndarray, *, config_yaml: str,
+               config_text: str, config_name: str, provenance: dict, distal_length: float,
+               tool: str, diagnostics: dict | None = None) -> dict:
     """Write one run as an MCAP recording at ``path``.
 
-    ``columns`` is ``run_columns``'s table; ``rows_psi`` the sweep's raw rows
-    (``Sweep.rows``) from which the stiffness terms are evaluated; ``p`` the
-    design vector; ``distal_length`` the drawn second phalanx [m]; ``diagnostics``
-    (a KSM run's, JSON-able) joins the ``finger`` metadata record. Returns what
-    was recorded: message counts per topic, the stride and the log period [ns].
+    ``frames`` are the run's recorded rows (``mcap_frames``), from whose sweep rows
+    the stiffness terms are evaluated; ``p`` the design vector; ``distal_length``
+    the drawn second phalanx [m]; ``diagnostics`` (a KSM run's, JSON-able) joins the
+    ``finger`` metadata record. Returns what was recorded: message counts per topic,
+    the stride and the log period [ns].
     """
     from mcap.writer import CompressionType, Writer
 
     from core.model.points import stiffness_terms_rows
 
-    n = len(columns["rho0"])
-    rows, stride = frame_rows(columns["is_event"])
+    columns, n = frames.columns, frames.rows
+    index = columns["step_index"]
     period = log_period_ns(n)
-    terms = stiffness_terms_rows(np.ascontiguousarray(rows_psi[rows]), p)
-    info = {"stride": stride, "log_period_ns": period, "rows": n, "frames": int(rows.size),
+    terms = stiffness_terms_rows(frames.sweep_rows, p)
+    info = {"stride": frames.stride, "log_period_ns": period, "rows": n, "frames": int(index.size),
             "topics": [TOPIC_STATE, TOPIC_STIFFNESS, TOPIC_SCENE]}
     with open(path, "wb") as f:
         writer = Writer(f, compression=CompressionType.ZSTD)
@@ -564,19 +700,19 @@ def write_mcap(path: str | Path, columns: dict[str, np.ndarray], rows_psi: np.nd
                                          data=json.dumps(schema, sort_keys=True).encode())
             channels[topic] = writer.register_channel(
                 topic=topic, message_encoding="json", schema_id=sid,
-                metadata={"stride": str(stride), "log_period_ns": str(period)})
+                metadata={"stride": str(frames.stride), "log_period_ns": str(period)})
         # Frames go out in blocks, all three topics per block: the JSON literals of
         # one block are alive at a time, so memory is bounded by the block, not the run.
-        for start in range(0, rows.size, MCAP_BLOCK):
-            block, block_terms = rows[start:start + MCAP_BLOCK], terms[start:start + MCAP_BLOCK]
+        for start in range(0, index.size, MCAP_BLOCK):
+            block = np.arange(start, min(start + MCAP_BLOCK, index.size))
             streams = ((TOPIC_STATE, _state_messages(columns, block)),
-                       (TOPIC_STIFFNESS, _stiffness_messages(columns, block_terms, block)),
+                       (TOPIC_STIFFNESS, _stiffness_messages(columns, terms[block], block)),
                        (TOPIC_SCENE, _scene_messages(columns, p, block, period, distal_length)))
             for topic, messages in streams:
-                for i, data in zip(block, messages):
-                    t = int(i) * period
+                for i, data in zip(index[block].tolist(), messages):
+                    t = i * period
                     writer.add_message(channel_id=channels[topic], log_time=t, publish_time=t,
-                                       data=data, sequence=int(i))
+                                       data=data, sequence=i)
         record = {"config": config_yaml, "provenance": json.dumps(provenance, sort_keys=True),
                   "recording": json.dumps(info, sort_keys=True)}
         if diagnostics is not None:

@@ -46,7 +46,7 @@ import pyarrow.parquet as pq
 from core import diagnostics as _diagnostics
 from core.config import (
     ANGLE, LENGTH, LINEAR_STIFFNESS, TORSIONAL_STIFFNESS, Dimension, QuantityError,
-    parse_quantity, ureg,
+    parse_quantity,
 )
 from core.model.design import FingerDesign
 from core.output import OutputError, remove_leftovers
@@ -229,12 +229,14 @@ def _endpoints(spec: str, q: Quantity, start_text: str, stop_text: str) -> tuple
 
 
 def _unit_of(text: str) -> str | None:
-    """The unit written in ``text`` ("5 N*mm/rad" -> "newton * millimeter / radian"), if any."""
+    """The unit written in ``text`` ("5 N*mm/rad" -> "N*mm/rad"), if any."""
+    from core import units
+
     try:
-        quantity_ = ureg.Quantity(text)
-    except Exception:  # unreadable: parse_quantity reports it
+        _, _, written = units.parse(text)
+    except units.UnitError:  # unreadable: parse_quantity reports it
         return None
-    return None if quantity_.unitless else str(quantity_.units)
+    return written or None
 
 
 def _count(spec: str, text: str) -> int:

@@ -23,12 +23,12 @@ from typing import Any
 import numpy as np
 
 from core.config import (
-    ANGLE, LENGTH, LINEAR_STIFFNESS, MAX_NAME, NON_NEGATIVE, POSITIVE, TORSIONAL_STIFFNESS,
+    ANGLE, LENGTH, LINEAR_STIFFNESS, MAX_NAME, NON_NEGATIVE, POSITIVE, TORQUE, TORSIONAL_STIFFNESS,
     ConfigError, Dimension, QuantityError, _NAME, _decode, _parse_yaml, _read_bytes, parse_quantity,
+    is_linkage_document, is_linkage_file,  # noqa: F401 (read here, decided in core.config)
 )
 from core.model.linkage import arrays as la
 
-TORQUE = Dimension("torque", "N*m", "0.05 N*m")
 
 _TOP_KEYS = ("linkage", "mechanisms", "sweep", "qsm", "report")
 _LINKAGE_KEYS = ("bodies", "joints", "springs", "actuator", "contacts", "coordinates", "phalanges")
@@ -99,11 +99,6 @@ class LinkageStudyConfig:
     qsm_steps: tuple[float, ...]
     command: str                  # column name of the command (rho0, angle0, torque)
     resolved: dict = field(default_factory=dict)
-
-
-def is_linkage_document(data: Any) -> bool:
-    """Whether a parsed YAML document is a linkage description (it has ``linkage:``)."""
-    return isinstance(data, dict) and "linkage" in data
 
 
 def load_linkage_config(path) -> LinkageStudyConfig:
@@ -657,14 +652,3 @@ def _unloaded_command(lk, wk):
         return statics.joint_angle(lk, wk, int(lk.act_index[0]))
     return 0.0
 
-
-def is_linkage_file(path) -> bool:
-    """Whether the config file at ``path`` describes a linkage (a top-level ``linkage:``).
-
-    Unreadable or malformed files answer False: the paper-config loader then reports them.
-    """
-    try:
-        file = str(path)
-        return is_linkage_document(_parse_yaml(_decode(_read_bytes(file), file), file))
-    except ConfigError:
-        return False

@@ -110,7 +110,6 @@ def default_config_path() -> Path:
 
 def machine_info() -> dict:
     """Where the timings were measured: CPU model, core count, Python and library versions."""
-    import numba
     cpu = platform.processor() or platform.machine()
     try:
         with open("/proc/cpuinfo", encoding="utf-8") as f:
@@ -120,7 +119,16 @@ def machine_info() -> dict:
         pass
     return {"cpu": cpu, "cores": os.cpu_count(), "platform": platform.platform(),
             "python": platform.python_version(), "numpy": np.__version__,
-            "numba": numba.__version__}
+            "numba": _version_of("numba")}
+
+
+def _version_of(package: str) -> str:
+    """An installed package's version, without importing it (numba takes 0.3 s to import)."""
+    module = sys.modules.get(package)
+    if module is not None:
+        return module.__version__
+    from importlib.metadata import version
+    return version(package)
 
 
 def qsm_run_name(mechanism: str, step: float, variant: str = PAPER_VARIANT) -> str:
@@ -521,19 +529,21 @@ def run_qsm_variants(config: StudyConfig, mechanism: str, step: float,
     algorithm (``core.model.api.qsm_sweep``); any other variant
     ``core.model.api_variants.qsm_variant_sweep``. Each run is timed on its own.
     """
-    from core.model.api import ksm_sweep, qsm_sweep
+    from core.datasets import lazy_sweep
+    from core.model.api import ksm_rows, qsm_rows
     from core.model.api_variants import qsm_variant_sweep
 
     p = config.mechanisms[mechanism].design.as_vector()
     grid = qsm_points(config, step)
-    ref, ref_wall = _model_call(config, mechanism, "ksm-exact reference", ksm_sweep, p, grid,
+    ref, ref_wall = _model_call(config, mechanism, "ksm-exact reference", ksm_rows, p, grid,
                                 exact=True)
-    ref = _kept_reference(ref.grid_only())
+    ref = lazy_sweep("ksm", p, _grid_rows(ref))
     runs = []
     for variant in variants:
         model = f"qsm-{variant}"
         if variant == PAPER_VARIANT:
-            sweep, wall = _model_call(config, mechanism, model, qsm_sweep, p, grid)
+            rows, wall = _model_call(config, mechanism, model, qsm_rows, p, grid)
+            sweep = lazy_sweep("qsm", p, rows)
         else:
             sweep, wall = _model_call(config, mechanism, model, qsm_variant_sweep, p, grid, variant)
         reference = _reference_at_rows(config, mechanism, p, sweep, ref)
@@ -542,45 +552,34 @@ def run_qsm_variants(config: StudyConfig, mechanism: str, step: float,
     return runs
 
 
-# The KSM reference's columns a run uses (its dataset's ksm_* and err_* columns, its
-# iteration count); the other derived columns, which would hold about as much memory
-# again as the run itself, are dropped.
-REFERENCE_COLUMNS_KEPT = ("rho0", "theta_p", "theta_1", "theta_q", "rho", "contact_state", "l_q",
-                          "is_event", "newton_iterations", "residual_norm")
-
-
-def _kept_reference(ref):
-    """``ref`` (a KSM Sweep) with only ``REFERENCE_COLUMNS_KEPT``."""
-    from core.model.api import Sweep
-
-    return Sweep(ref.kind, ref.design, ref.rows, {k: ref.columns[k] for k in REFERENCE_COLUMNS_KEPT})
+def _grid_rows(rows: np.ndarray) -> np.ndarray:
+    """Sweep rows (``ksm.C_*``) without the rows of located contact events."""
+    from core.model import ksm
+    return rows[rows[:, ksm.C_EVENT] == 0.0]
 
 
 def _reference_at_rows(config: StudyConfig, mechanism: str, p: np.ndarray, sweep, grid_ref):
     """The exact KSM at every row of a QSM run: ``grid_ref`` (the KSM on the grid, grid
     rows only) at the grid rows, and at each event row (a variant with "event" writes
     the rho0 where it switched a contact) the exact KSM at that rho0, from the grid's
-    first point. The grid rows are ``grid_ref``'s own, so they equal a paper run's."""
+    first point. The grid rows are ``grid_ref``'s own, so they equal a paper run's.
+    Its derived columns are computed on use, row by row (``core.datasets.lazy_sweep``)."""
+    from core.datasets import lazy_sweep
     from core.model import ksm
-    from core.model.api import Sweep, ksm_sweep
+    from core.model.api import ksm_rows
 
     events = sweep.rows[:, ksm.C_EVENT] == 1.0
     if not events.any():
         return grid_ref
     at = np.concatenate([grid_ref.rows[:1, ksm.C_RHO0], sweep.rows[events, ksm.C_RHO0]])
-    extra, _ = _model_call(config, mechanism, "ksm-exact reference", ksm_sweep, p, at, exact=True)
-    extra = extra.grid_only()
-    if len(extra) != at.size or not np.array_equal(extra["rho0"], at):
+    extra, _ = _model_call(config, mechanism, "ksm-exact reference", ksm_rows, p, at, exact=True)
+    extra = _grid_rows(extra)
+    if len(extra) != at.size or not np.array_equal(extra[:, ksm.C_RHO0], at):
         raise StudyFailed(str(config.path), mechanism, "ksm-exact reference",
                           ModelError("the KSM reference missed a QSM event row"))
     rows = np.empty((len(sweep), grid_ref.rows.shape[1]))
-    rows[~events], rows[events] = grid_ref.rows, extra.rows[1:]
-    columns = {}
-    for name, values in grid_ref.columns.items():
-        merged = np.empty(len(sweep), dtype=np.asarray(values).dtype)
-        merged[~events], merged[events] = values, extra[name][1:]
-        columns[name] = merged
-    return Sweep("ksm", p, rows, columns)
+    rows[~events], rows[events] = grid_ref.rows, extra[1:]
+    return lazy_sweep("ksm", p, rows)
 
 
 def run_sweep(config: StudyConfig, mechanisms=None, model: str = "ksm", steps=None,
@@ -806,7 +805,7 @@ def _entry(config: StudyConfig, study: str, fmt: str, run: RunResult | None, **e
 def write_run(session, config: StudyConfig, run: RunResult, study: str,
               machine: dict | None = None) -> None:
     """Stage the Parquet table and MCAP recording of one run in ``session``."""
-    from core.datasets import write_mcap, write_parquet
+    from core.datasets import mcap_frames, run_column_chunks, write_mcap, write_parquet_chunks
 
     config_yaml = yaml.safe_dump(config.resolved, sort_keys=False)
     mech = config.mechanisms[run.mechanism]
@@ -819,12 +818,12 @@ def write_run(session, config: StudyConfig, run: RunResult, study: str,
     diagnostics = run.diagnostics.as_dict() if run.diagnostics is not None else None
     t0 = time.perf_counter()
     name = f"{run.name}.parquet"
-    write_parquet(session.stage(name), run.columns, config_yaml=config_yaml, provenance=prov,
-                  diagnostics=diagnostics)
+    write_parquet_chunks(session.stage(name), run_column_chunks(run.sweep, run.reference),
+                         config_yaml=config_yaml, provenance=prov, diagnostics=diagnostics)
     session.add(name, _entry(config, study, "parquet", run, write_s=time.perf_counter() - t0))
     t0 = time.perf_counter()
     name = f"{run.name}.mcap"
-    info = write_mcap(session.stage(name), run.columns, run.sweep.rows, mech.design.as_vector(),
+    info = write_mcap(session.stage(name), mcap_frames(run.sweep, run.reference), mech.design.as_vector(),
                       config_yaml=config_yaml, config_text=config.text,
                       config_name=config.path.name, provenance=prov,
                       distal_length=mech.drawing.n, tool=f"finger {tool_version()}",

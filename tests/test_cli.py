@@ -37,7 +37,8 @@ def manifest(folder: Path) -> dict:
 def test_help_lists_commands_without_importing_the_model():
     code = ("import sys\nfrom cli.main import main\n"
             "try:\n    main(['--help'])\nexcept SystemExit as e:\n    assert e.code == 0\n"
-            "print(sorted(m for m in ('numba', 'core.model.api', 'pint', 'pyarrow') if m in sys.modules))")
+            "print(sorted(m for m in ('numba', 'numpy', 'core.model.api', 'pint', 'pyarrow', 'yaml')"
+            " if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
                          check=True).stdout
     assert out.strip().endswith("[]")

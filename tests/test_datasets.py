@@ -10,6 +10,8 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import subprocess
+import sys
 from pathlib import Path
 
 import jsonschema
@@ -20,12 +22,14 @@ import pytest
 import yaml
 
 from core import datasets, studies
+
+ROOT = Path(__file__).resolve().parents[1]
 from core.config import load_config
 from core.model.api import ksm_sweep
 from core.model.layout import LINKS, design_lengths
 from core.output import OutputError, OutputExistsError, OutputSession, read_manifest
 
-PAPER = Path(__file__).resolve().parents[1] / "configs" / "paper.yaml"
+PAPER = ROOT / "configs" / "paper.yaml"
 
 
 @pytest.fixture(scope="module")
@@ -52,10 +56,10 @@ def test_parquet_has_every_documented_column_with_its_unit(written):
     qsm_units = datasets.parquet_units(out / "qsm_a_0.2mm.parquet")
     assert list(qsm_units) == [*datasets.COLUMNS, *datasets.REFERENCE_COLUMNS]
     assert qsm_units["err_theta_p"] == "rad" and qsm_units["err_rho"] == "m"
-    # every unit is a unit pint reads
-    from core.config import ureg
+    # every unit is a unit the config parser reads, of the SI factor 1
+    from core import units as unit_parser
     for unit in qsm_units.values():
-        ureg.Unit(unit)
+        assert unit_parser.parse_unit(unit).factor == 1
 
 
 def test_parquet_values_equal_the_run_in_memory(written, paper):
@@ -225,11 +229,51 @@ def test_same_config_same_bytes_apart_from_provenance(paper, tmp_path):
     for name in ("one", "two"):
         kwargs = dict(config_yaml="x: 1\n", provenance={"fixed": True})
         datasets.write_parquet(tmp_path / f"{name}.parquet", run.columns, **kwargs)
-        datasets.write_mcap(tmp_path / f"{name}.mcap", run.columns, run.sweep.rows, p,
+        datasets.write_mcap(tmp_path / f"{name}.mcap", datasets.mcap_frames(run.sweep), p,
                             config_text="y: 2\n", config_name="c.yaml", distal_length=0.03,
                             tool="finger test", **kwargs)
     for ext in ("parquet", "mcap"):
         assert (tmp_path / f"one.{ext}").read_bytes() == (tmp_path / f"two.{ext}").read_bytes()
+
+
+def test_a_table_written_in_parts_is_the_table_written_whole(paper, tmp_path):
+    """A QSM run with its reference, its derived columns computed part by part from its
+    rows (``lazy_sweep``) and written one row group per part: the same table, bit for
+    bit, as the columns of the eager Sweep written at once."""
+    from core.model import api, ksm
+
+    p = paper.mechanisms["a"].design.as_vector()
+    grid = api.qsm_grid(paper.sweep.rho0_start, paper.sweep.rho0_stop, 20e-6)
+    eager, ref = api.qsm_sweep(p, grid), api.ksm_sweep(p, grid).grid_only()
+    lazy = datasets.lazy_sweep("qsm", p, api.qsm_rows(p, grid))
+    ref_rows = api.ksm_rows(p, grid)
+    lazy_ref = datasets.lazy_sweep("ksm", p, ref_rows[ref_rows[:, ksm.C_EVENT] == 0.0])
+    kwargs = dict(config_yaml="x: 1\n", provenance={"fixed": True})
+    whole = tmp_path / "whole.parquet"
+    datasets.write_parquet(whole, datasets.run_columns(eager, ref), **kwargs)
+    parts = tmp_path / "parts.parquet"
+    rows = datasets.write_parquet_chunks(
+        parts, datasets.run_column_chunks(lazy, lazy_ref, rows=300), **kwargs)
+    assert rows == grid.size == 1001
+    assert pq.ParquetFile(parts).num_row_groups == 4
+    a, b = pq.read_table(whole), pq.read_table(parts)
+    assert a.schema.equals(b.schema, check_metadata=True)
+    for name in a.column_names:
+        assert a[name].to_numpy().tobytes() == b[name].to_numpy().tobytes(), name
+    assert not isinstance(lazy.columns, dict) and lazy.columns._derived is None  # never whole
+
+
+def test_arrow_arrays_are_made_without_pandas():
+    code = ("import sys, numpy as np\nfrom core import datasets\n"
+            "t = datasets.arrow_table({'rho0': np.arange(3.0), 'contact_p': np.ones(3, bool), "
+            "'variant': np.array(['paper', 'event', 'heun']), 'steps': np.arange(3)}, "
+            "config_yaml='', provenance={})\n"
+            "assert t.column('variant').to_pylist() == ['paper', 'event', 'heun']\n"
+            "assert t.column('contact_p').to_pylist() == [True] * 3\n"
+            "print('pandas' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         cwd=ROOT, check=True).stdout
+    assert out.strip() == "False"
 
 
 def test_step_labels():

@@ -113,8 +113,8 @@ def qsm_grid(rho0_start: float, rho0_stop: float, step: float) -> np.ndarray:
     return rho0_start + step * np.arange(n + 1)
 
 
-def qsm_sweep(design, rho0s, *, start: Sweep | None = None) -> Sweep:
-    """The paper's QSM (Sect. 3.3.3) along ``rho0s`` [m], from the KSM solution at rho0s[0]."""
+def qsm_rows(design, rho0s, *, start: Sweep | None = None) -> np.ndarray:
+    """The rows (``ksm.C_*`` layout) of ``qsm_sweep``, without its derived columns."""
     p = design_vector(design)
     rho0s = np.ascontiguousarray(rho0s, dtype=np.float64)
     if start is None:
@@ -125,7 +125,13 @@ def qsm_sweep(design, rho0s, *, start: Sweep | None = None) -> Sweep:
                              int(row[ksm.C_STATE]), float(row[ksm.C_LQ]), out)
     if status != ksm.OK:
         _raise_for(status, rho0s[k], p)
-    return Sweep("qsm", p, out[:n].copy())
+    return out
+
+
+def qsm_sweep(design, rho0s, *, start: Sweep | None = None) -> Sweep:
+    """The paper's QSM (Sect. 3.3.3) along ``rho0s`` [m], from the KSM solution at rho0s[0]."""
+    p = design_vector(design)
+    return Sweep("qsm", p, qsm_rows(p, rho0s, start=start))
 
 
 def solve_equilibrium(design, rho0: float, guess, state: int = NO_CONTACT, l_q: float = 0.0):
