@@ -15,9 +15,16 @@ from __future__ import annotations
 
 import os
 import platform
+import shutil
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 from typing import Callable, NamedTuple
+
+ROOT = Path(__file__).resolve().parents[1]
 
 ROUNDS = 7  # rounds per timing; the median is reported
 MIN_SECONDS = 0.05  # each round repeats the call until this much time has passed
@@ -44,6 +51,26 @@ def seconds_per_call(fn: Callable[[], object], rounds: int = ROUNDS, min_seconds
                 break
         samples.append(elapsed / calls)
     return statistics.median(samples)
+
+
+def run_finger(args, env=None, cwd=None) -> tuple[float, float | None]:
+    """Run ``finger ARGS`` in a new process: (wall time [s], peak RSS [MB] or None)."""
+    cmd = [sys.executable, "-c", "import sys; from cli.main import main; sys.argv[0] = 'finger'; main()", *args]
+    stats = tempfile.NamedTemporaryFile(suffix=".time", delete=False)
+    stats.close()
+    timer = shutil.which("time") or ("/usr/bin/time" if os.path.exists("/usr/bin/time") else None)
+    full = [timer, "-f", "%M", "-o", stats.name, *cmd] if timer else cmd
+    t0 = time.perf_counter()
+    proc = subprocess.run(full, cwd=cwd or ROOT, env=env, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        raise RuntimeError(f"finger {' '.join(args)} failed ({proc.returncode}): {proc.stderr.strip()[-500:]}")
+    rss = None
+    if timer:
+        text = Path(stats.name).read_text().split()
+        rss = int(text[-1]) / 1024 if text and text[-1].isdigit() else None
+    os.unlink(stats.name)
+    return wall, rss
 
 
 def _cpu_model() -> str:

@@ -3,6 +3,7 @@
     python -m bench                 # everything (a few minutes: CLI runs, a cold compile)
     python -m bench --no-cli        # model kernels only
     python -m bench --only core     # this module's rows; --only NAME picks bench_NAME.py
+    python -m bench --only cli      # the commands' rows (bench_commands.py)
 
 Each figure is one row: measured (median of several rounds),
 target, baseline measured in the same run, ratio = baseline / measured.
@@ -15,13 +16,9 @@ from __future__ import annotations
 import argparse
 import importlib
 import math
-import os
 import re
-import shutil
 import statistics
-import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -221,98 +218,6 @@ def core_rows() -> list[Row]:
 
 
 # --------------------------------------------------------------------------
-# CLI commands (subprocesses)
-# --------------------------------------------------------------------------
-def _finger(args, env=None, cwd=None) -> tuple[float, float | None]:
-    """Run ``finger ARGS``: (wall time [s], peak RSS [MB] or None)."""
-    cmd = [sys.executable, "-c", "import sys; from cli.main import main; sys.argv[0] = 'finger'; main()", *args]
-    stats = tempfile.NamedTemporaryFile(suffix=".time", delete=False)
-    stats.close()
-    timer = shutil.which("time") or ("/usr/bin/time" if os.path.exists("/usr/bin/time") else None)
-    full = [timer, "-f", "%M", "-o", stats.name, *cmd] if timer else cmd
-    t0 = time.perf_counter()
-    proc = subprocess.run(full, cwd=cwd or ROOT, env=env, capture_output=True, text=True)
-    wall = time.perf_counter() - t0
-    if proc.returncode != 0:
-        raise RuntimeError(f"finger {' '.join(args)} failed ({proc.returncode}): {proc.stderr.strip()[-500:]}")
-    rss = None
-    if timer:
-        text = Path(stats.name).read_text().split()
-        rss = int(text[-1]) / 1024 if text and text[-1].isdigit() else None
-    os.unlink(stats.name)
-    return wall, rss
-
-
-def _lazy_import_violations() -> list[str]:
-    """CLI modules whose import pulls in numba (JIT machinery at CLI start)."""
-    code = ("import importlib, sys\n"
-            "from cli.main import COMMANDS\n"
-            "mods = ['cli.main', 'cli.options'] + [m for m, _ in COMMANDS.values()]\n"
-            "bad = []\n"
-            "for m in mods:\n"
-            "    for k in [k for k in sys.modules if k == 'numba' or k.startswith(('numba.', 'core.model'))]:\n"
-            "        del sys.modules[k]\n"
-            "    try:\n"
-            "        importlib.import_module(m)\n"
-            "    except ImportError:\n"
-            "        continue\n"
-            "    if 'numba' in sys.modules:\n"
-            "        bad.append(m)\n"
-            "print(' '.join(bad))\n")
-    proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
-    return proc.stdout.split()
-
-
-def cli_rows(cold_runs: int = 1, warm_runs: int = 3) -> list[Row]:
-    rows, peaks = [], {}
-    with tempfile.TemporaryDirectory(prefix="bench-cli-") as tmp:
-        tmp = Path(tmp)
-        help_wall = statistics.median(_finger(["--help"])[0] for _ in range(3))
-        bad = _lazy_import_violations()
-        rows.append(Row(f"finger --help (CLI start) [s]; CLI modules importing numba: {', '.join(bad) or 'none'}",
-                        help_wall, None, None, None))
-
-        def runs(name, args_of, n, env=None):
-            walls = []
-            for k in range(n):
-                wall, rss = _finger(args_of(tmp / f"{name}-{k}"), env=env)
-                walls.append(wall)
-                peaks[name] = max(peaks.get(name, 0.0), rss or 0.0)
-            return statistics.median(walls)
-
-        es = runs("error-study", lambda d: ["-q", "error-study", "-o", str(d)], warm_runs)
-        rows.append(Row("finger error-study, paper defaults (111,100 QSM steps + exact KSM at each, datasets "
-                        "written), warm cache [s]", es, 5.0, None, None))
-        rep = runs("report", lambda d: ["-q", "report", "-o", str(d)], warm_runs)
-        rows.append(Row("finger report, paper config, warm numba cache, empty output folder [s]",
-                        rep, 15.0, None, None))
-        paper = str(ROOT / "configs" / "paper.yaml")
-        for name, args in (("sweep", lambda d: ["-q", "sweep", paper, "-o", str(d)]),
-                           ("sweep --model qsm", lambda d: ["-q", "sweep", paper, "--model", "qsm", "-o", str(d)]),
-                           ("check", lambda d: ["-q", "check", paper])):
-            runs(name, args, 1)
-        if cold_runs:
-            env = dict(os.environ)
-            env["NUMBA_CACHE_DIR"] = str(tmp / "numba-cache")
-            env["PYTHONPYCACHEPREFIX"] = str(tmp / "pycache")
-
-            def cold_args(d):
-                shutil.rmtree(tmp / "numba-cache", ignore_errors=True)
-                shutil.rmtree(tmp / "pycache", ignore_errors=True)
-                return ["-q", "report", "-o", str(d)]
-
-            cold = runs("report (cold)", cold_args, cold_runs, env=env)
-            rows.append(Row("finger report, fresh clone (empty numba and bytecode caches) [s]",
-                            cold, 60.0, None, None))
-    if any(peaks.values()):
-        worst = max(peaks, key=peaks.get)
-        rows.append(Row(f"peak memory of default commands [MB] (largest: {worst}; "
-                        + ", ".join(f"{k} {v:.0f}" for k, v in peaks.items()) + ")",
-                        peaks[worst], 500.0, None, None))
-    return rows
-
-
-# --------------------------------------------------------------------------
 # Other benchmark modules and the table
 # --------------------------------------------------------------------------
 def module_rows(only=None) -> list[tuple[str, list[Row]]]:
@@ -387,8 +292,9 @@ def print_table(sections, info: dict, seconds: float) -> None:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench", description=__doc__.splitlines()[0])
     ap.add_argument("--only", nargs="*", help="'core', 'cli' and/or bench_*.py module names (default: all)")
-    ap.add_argument("--no-cli", action="store_true", help="skip the CLI command timings")
-    ap.add_argument("--cold-runs", type=int, default=1, help="cold `finger report` runs (default 1)")
+    ap.add_argument("--no-cli", action="store_true", help="skip the CLI command timings (bench_commands.py)")
+    ap.add_argument("--cold-runs", type=int, default=1,
+                    help="runs of each cold command, empty numba cache (default 1; 0 skips them)")
     args = ap.parse_args(argv)
     only = set(args.only or [])
     t0 = time.perf_counter()
@@ -396,9 +302,12 @@ def main(argv=None) -> int:
     sections = []
     if not only or "core" in only:
         sections.append(("model kernels (bench/__main__.py)", core_rows()))
-    if (not only or "cli" in only) and not args.no_cli:
-        sections.append(("CLI commands (bench/__main__.py)", cli_rows(args.cold_runs)))
-    sections += module_rows(None if not only else only - {"core", "cli"})
+    from bench import bench_commands
+    bench_commands.COLD_RUNS = args.cold_runs
+    modules = None if not only else {*only - {"core", "cli"}, *({"commands"} if "cli" in only else ())}
+    if args.no_cli:
+        modules = (modules or {p.stem.removeprefix("bench_") for p in Path(__file__).parent.glob("bench_*.py")}) - {"commands"}
+    sections += module_rows(modules)
     print_table(sections, info, time.perf_counter() - t0)
     return 0
 

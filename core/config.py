@@ -360,9 +360,10 @@ _NAME = re.compile(r"[A-Za-z0-9_.-]+\Z")
 MAX_CONFIG_BYTES = 1_000_000
 #: Deepest nesting of mappings and lists (a config needs 5: mechanisms.a.object.p_c[0]).
 MAX_NESTING = 20
-#: Most rho0 points of a run (sweep.points, a QSM step's grid): 2e6 rows of ~45
-#: columns are ~0.7 GB in memory.
-MAX_POINTS = 2_000_001
+#: Most rho0 points of a run (sweep.points, a QSM step's grid). A run holds two rows of
+#: 8 floats a point (its own and its KSM reference's); its table is written in parts
+#: (``core.datasets.CHUNK_ROWS``), so 10^7 points are about 1.3 GB.
+MAX_POINTS = 10_000_001
 #: Longest mechanism name: it becomes part of file names (qsm_<name>_<step>_<variant>.parquet),
 #: which a file system limits to 255 bytes.
 MAX_NAME = 64

@@ -233,7 +233,7 @@ HOSTILE_CASES = [
     ("4 l_x of 1e10 m", setting("finger.geometry.l_x", "1e10 m"),
      ["finger.geometry.l_x = '1e10 m'", "physical bounds"]),
     ("5 a billion points", setting("sweep.points", 1_000_000_000),
-     ["sweep.points = 1000000000", "at most 2000001"]),
+     ["sweep.points = 1000000000", "at most 10000001"]),
     ("5 10**30 points", setting("sweep.points", 10**30), ["sweep.points = 10000000000", "at most"]),
     ("6 a power chain", setting("finger.geometry.e", "10**10**10 mm"),
      ["finger.geometry.e = '10**10**10 mm'", "no chains"]),
