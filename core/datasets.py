@@ -235,8 +235,10 @@ def sweep_part(sweep, which):
                  {k: np.asarray(v)[which] for k, v in sweep.columns.items()})
 
 
-def run_column_chunks(sweep, reference=None, rows: int = CHUNK_ROWS):
-    """``run_columns`` of consecutive parts of at most ``rows`` rows, in order."""
+def run_column_chunks(sweep, reference=None, rows: int | None = None):
+    """``run_columns`` of consecutive parts of at most ``rows`` (default CHUNK_ROWS)
+    rows, in order."""
+    rows = rows or CHUNK_ROWS
     for start in range(0, len(sweep), rows):
         part = slice(start, min(start + rows, len(sweep)))
         cols = run_columns(sweep_part(sweep, part),

@@ -263,6 +263,21 @@ def test_a_table_written_in_parts_is_the_table_written_whole(paper, tmp_path):
     assert not isinstance(lazy.columns, dict) and lazy.columns._derived is None  # never whole
 
 
+def test_a_long_run_is_held_as_its_rows_only(paper, tmp_path, monkeypatch):
+    """What bounds a long run's memory: a QSM run and its KSM reference stay 8 floats a
+    row from computation to files (their derived columns are never computed whole),
+    and the table goes out one row group of CHUNK_ROWS at a time."""
+    monkeypatch.setattr(datasets, "CHUNK_ROWS", 1000)
+    out = studies.sweep_study(paper, tmp_path, mechanisms=["a"], model="qsm", steps=[2e-6])
+    run = out.runs[0]
+    assert run.rows == 10_001
+    for sweep in (run.sweep, run.reference):
+        assert isinstance(sweep.columns, datasets.RowColumns) and sweep.columns._derived is None
+    file = pq.ParquetFile(tmp_path / "qsm_a_2um.parquet")
+    assert file.num_row_groups == 11 and file.metadata.num_rows == 10_001
+    assert datasets.read_mcap(tmp_path / "qsm_a_2um.mcap")["metadata"]["finger"]
+
+
 def test_arrow_arrays_are_made_without_pandas():
     code = ("import sys, numpy as np\nfrom core import datasets\n"
             "t = datasets.arrow_table({'rho0': np.arange(3.0), 'contact_p': np.ones(3, bool), "
