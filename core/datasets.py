@@ -320,7 +320,10 @@ def write_parquet_chunks(path: str | Path, chunks, *, config_yaml: str, provenan
             table = arrow_table(columns, config_yaml=config_yaml, provenance=provenance,
                                 diagnostics=diagnostics)
             if writer is None:
-                writer = pq.ParquetWriter(str(path), table.schema, compression="zstd")
+                # Plain encoding: a float column of distinct values would try a dictionary
+                # in every row group before falling back, which costs more than the write.
+                writer = pq.ParquetWriter(str(path), table.schema, compression="zstd",
+                                          use_dictionary=False)
             writer.write_table(table)
             rows += table.num_rows
     finally:
