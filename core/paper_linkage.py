@@ -24,8 +24,8 @@ import math
 
 import yaml
 
-from core.config import load_config
-from core.linkage_config import is_linkage_file, load_linkage_config
+from core.config import is_linkage_file, load_config
+from core.linkage_config import load_linkage_config
 from core.model.design import I_ALPHA, I_GAMMA, I_L, FingerDesign
 
 
