@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import random
+import zlib
 
 import pytest
 
@@ -73,7 +74,7 @@ def in_bounds(value: float, dim) -> bool:
 @pytest.mark.parametrize("dim", list(FORMS), ids=lambda d: d.name)
 def test_parse_quantity_is_pint_bit_for_bit(ureg, dim):
     checked = 0
-    for i, magnitude in enumerate(magnitudes(150, seed=hash(dim.name) % 1000)):
+    for i, magnitude in enumerate(magnitudes(150, seed=zlib.crc32(dim.name.encode()))):
         form = FORMS[dim][i % len(FORMS[dim])]
         text = f"{magnitude} {form}" if i % 3 else f"{magnitude}{form}"
         expected = pint_value(ureg, text, dim)
@@ -82,8 +83,10 @@ def test_parse_quantity_is_pint_bit_for_bit(ureg, dim):
         got = parse_quantity(text, dim)
         if dim is not ANGLE and "deg" in form:
             # pint's float conversion by pi/180 may round the 15th digit the other way;
-            # parse_quantity rounds the exact product
-            assert got == pytest.approx(expected, rel=2e-15, abs=0), (text, got, expected)
+            # parse_quantity rounds the exact product: one unit of the 15th digit apart, plus
+            # the binary spacing of the two decimals (1.08 units at worst over 200 seeds)
+            unit_15th = 10.0 ** (math.floor(math.log10(abs(expected))) - 14) if expected else 0.0
+            assert abs(got - expected) <= 1.5 * unit_15th, (text, got, expected)
         else:
             assert got == expected, (text, got, expected)
         checked += 1
