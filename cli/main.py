@@ -50,6 +50,7 @@ COMMANDS = {
 }
 
 EXIT_INTERNAL, EXIT_INPUT, EXIT_MODEL, EXIT_INTERRUPTED = 1, 2, 3, 130
+KERNEL_MODES = ("auto", "compiled", "python")  # = core.model.jit.MODES (not imported: --help stays fast)
 _NO_ARGS_IS_HELP = getattr(click.exceptions, "NoArgsIsHelpError", ())  # click >= 8.2
 
 
@@ -180,9 +181,13 @@ def _fail(ctx: click.Context, message: str, code: int) -> None:
               help=f"Output folder of every command (default: {DEFAULT_OUT}/; "
                    "a command's own -o wins).")
 @click.option("--overwrite", is_flag=True, help="Let commands replace files of an earlier run.")
+@click.option("--kernels", type=click.Choice(KERNEL_MODES), default=None,
+              help="Model kernels: compiled (numba, cached), python (the same code uncompiled: "
+                   "no compilation, slower per point) or auto (default; python for small runs). "
+                   "Same as FINGER_KERNELS.")
 @click.version_option(package_name="finger", prog_name="finger")
 @click.pass_context
-def main(ctx, verbose, quiet, debug, out, overwrite):
+def main(ctx, verbose, quiet, debug, out, overwrite, kernels):
     """Quasi-static modelling of a 2-DOF compliant underactuated finger
     (Quennouelle & Gosselin 2011): sweeps, QSM error studies, checks and the
     paper's report.
@@ -193,6 +198,8 @@ def main(ctx, verbose, quiet, debug, out, overwrite):
     """
     from core import numba_cache
 
+    if kernels is not None:
+        os.environ["FINGER_KERNELS"] = kernels  # read by core.model.jit; children inherit it
     verbosity = -1 if quiet else verbose
     if numba_cache.NOTE and verbosity >= 1:
         click.echo(numba_cache.NOTE, err=True)

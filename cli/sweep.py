@@ -27,7 +27,7 @@ class VariantChoice(click.Choice):
 
     @property
     def choices(self):
-        from core.model.api_variants import VARIANTS
+        from core.model.variant_names import VARIANTS
         return VARIANTS
 
     @choices.setter
@@ -35,7 +35,7 @@ class VariantChoice(click.Choice):
         pass
 
     def convert(self, value, param, ctx):
-        from core.model.api_variants import canonical_variant
+        from core.model.variant_names import canonical_variant
         try:
             value = canonical_variant(value)
         except ValueError:

@@ -625,7 +625,7 @@ class _Reader:
     def variant(self, raw: Any, key: str) -> str:
         """A QSM variant name, as its registry key (``core.model.api_variants.VARIANTS``):
         "paper", or "event", "heun", "corrector" joined by "+" in any order."""
-        from core.model.api_variants import VARIANTS, canonical_variant
+        from core.model.variant_names import VARIANTS, canonical_variant
 
         if not isinstance(raw, str):
             self.fail(key, "expected the name of a QSM variant (e.g. 'event+corrector')", raw)

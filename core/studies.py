@@ -110,7 +110,8 @@ def default_config_path() -> Path:
 
 def machine_info() -> dict:
     """Where the timings were measured: CPU model, core count, Python and library versions."""
-    import numba
+    from importlib.metadata import version
+
     cpu = platform.processor() or platform.machine()
     try:
         with open("/proc/cpuinfo", encoding="utf-8") as f:
@@ -120,7 +121,7 @@ def machine_info() -> dict:
         pass
     return {"cpu": cpu, "cores": os.cpu_count(), "platform": platform.platform(),
             "python": platform.python_version(), "numpy": np.__version__,
-            "numba": numba.__version__}
+            "numba": version("numba")}
 
 
 def qsm_run_name(mechanism: str, step: float, variant: str = PAPER_VARIANT) -> str:
@@ -132,7 +133,7 @@ def qsm_run_name(mechanism: str, step: float, variant: str = PAPER_VARIANT) -> s
 def canonical_variants(variants) -> list[str]:
     """QSM variant names as registry keys (``core.model.api_variants.VARIANTS``), in the
     order given, each once. StudyInputError for an unknown name."""
-    from core.model.api_variants import canonical_variant
+    from core.model.variant_names import canonical_variant
 
     names = []
     for v in variants:
@@ -421,7 +422,7 @@ def validate(config: StudyConfig, mechanisms) -> None:
 def qsm_points(config: StudyConfig, step: float) -> np.ndarray:
     """The QSM grid [m] of a step over the config's sweep; StudyInputError if unusable
     (from 2 to ``MAX_POINTS`` points)."""
-    from core.model.api import qsm_grid
+    from core.model.grid import qsm_grid
 
     if not (step > 0 and math.isfinite(step)):
         raise StudyInputError(f"QSM step {step!r} m: must be a positive length")
@@ -454,9 +455,10 @@ def _model_call(config: StudyConfig, mechanism: str, model: str, fn, *args, **kw
         raise StudyFailed(str(config.path), mechanism, model, cause) from exc
 
 
-def warm_up(p: np.ndarray, variants=()) -> float:
-    """Compile (or load from numba's cache) every kernel a study uses, the kernels of
-    the QSM ``variants`` too; returns the time [s]."""
+def warm_up(p: np.ndarray, variants=(), qsm: bool = True) -> float:
+    """Compile (or load from numba's cache) every kernel a study uses, the QSM's only
+    if ``qsm`` (a KSM sweep needs none of them), the kernels of the QSM ``variants``
+    too; returns the time [s]."""
     from core.model.api import ksm_sweep, qsm_sweep
     from core.model.api_variants import qsm_variant_sweep
     from core.model.points import stiffness_terms_rows
@@ -464,10 +466,11 @@ def warm_up(p: np.ndarray, variants=()) -> float:
     t0 = time.perf_counter()
     grid = np.array([0.015, 0.0151, 0.0152])
     try:
-        ksm_sweep(p, grid, exact=True)
+        ksm = ksm_sweep(p, grid, exact=True)
         ksm_sweep(p, grid, exact=False)
-        qsm = qsm_sweep(p, grid)
-        stiffness_terms_rows(qsm.rows, p)
+        stiffness_terms_rows(ksm.rows, p)
+        if qsm:
+            qsm_sweep(p, grid)
         for variant in variants:
             if variant != PAPER_VARIANT:
                 qsm_variant_sweep(p, grid, variant)
@@ -483,9 +486,13 @@ def compile_in_children(variants, groups=None) -> None:
     numba keeps the LLVM modules of what a process compiles for as long as it
     runs, and a child gives them back when it exits. No child starts when all are
     cached."""
-    from core.warmup import GROUPS, start_background_compile
+    from core import kernels
+    from core.warmup import GROUPS, start_background_compile, wait_for_detached
 
+    if kernels.mode() != "compiled":
+        return  # the kernels run uncompiled: nothing to compile
     groups = GROUPS if groups is None else tuple(groups)
+    wait_for_detached()  # a compile left running by an earlier run is filling the same cache
     warmup = start_background_compile(list(variants), groups=groups)
     try:
         for group in groups:
@@ -609,7 +616,7 @@ def iter_sweep(config: StudyConfig, mechanisms=None, model: str = "ksm", steps=N
 
 def _runs_of_sweep(config, names, model, steps, exact, progress, variant):
     for name in names:
-        warm_up(config.mechanisms[name].design.as_vector(), [variant] if variant else [])
+        warm_up(config.mechanisms[name].design.as_vector(), [variant] if variant else [], qsm=model == "qsm")
         for step in ([None] if model == "ksm" else steps):
             run = run_ksm(config, name, exact=exact) if model == "ksm" else run_qsm(config, name, step, variant)
             _tick(progress, run.name)
@@ -625,6 +632,26 @@ def sweep_variant(config: StudyConfig, model: str, variant: str | None) -> str |
             raise StudyInputError("a QSM variant applies to the QSM only (--model qsm)")
         return None
     return canonical_variants([variant if variant is not None else config.qsm_variant])[0]
+
+
+def choose_kernels(config: StudyConfig, mechanisms=None, model: str = "ksm", steps=None,
+                   variants: int = 1, sweeps_per_point: int = 1) -> str:
+    """Fix the kernel mode (``core.kernels.choose``) for a run of ``model`` on
+    ``mechanisms`` from its size, before any kernel is imported: the KSM's points
+    (``sweeps_per_point`` sweeps each), or each QSM step's points, each with its
+    exact KSM reference, for each of ``variants``. Returns the mode."""
+    from core import kernels
+    from core.model.grid import qsm_steps
+
+    names = select_mechanisms(config, mechanisms)
+    sw = config.sweep
+    if model == "qsm":
+        points = sum(abs(qsm_steps(sw.rho0_start, sw.rho0_stop, s)) + 1
+                     for s in (steps or config.qsm_steps) if s > 0 and math.isfinite(s))
+        work = 2 * points * variants
+    else:
+        work = sw.points * sweeps_per_point
+    return kernels.choose(work * len(names))
 
 
 def _plan_sweep(config, mechanisms, model, steps, check_reach=True):
@@ -691,8 +718,7 @@ def _variant_study(config: StudyConfig, name: str, steps, study: ErrorStudy) -> 
 def _plan_error_study(config, mechanism, steps, check_reach=True):
     """The mechanism name and QSM steps of an error study, checked."""
     if mechanism is None:
-        mechanism = (DEFAULT_ERROR_MECHANISM if DEFAULT_ERROR_MECHANISM in config.mechanisms
-                     else next(iter(config.mechanisms)))
+        mechanism = _default_error_mechanism(config)
     name = select_mechanisms(config, [mechanism])[0]
     if check_reach:
         validate(config, [name])
@@ -700,6 +726,11 @@ def _plan_error_study(config, mechanism, steps, check_reach=True):
     for step in steps:
         qsm_points(config, step)
     return name, steps
+
+
+def _default_error_mechanism(config: StudyConfig) -> str:
+    return (DEFAULT_ERROR_MECHANISM if DEFAULT_ERROR_MECHANISM in config.mechanisms
+            else next(iter(config.mechanisms)))
 
 
 def _tick(progress: Progress | None, label: str) -> None:
@@ -784,9 +815,11 @@ def _now() -> str:
 
 
 def _provenance(config: StudyConfig, study: str, extra: dict) -> dict:
+    from core import kernels
+
     return {"tool": "finger", "version": tool_version(), "study": study,
             "config": {"path": str(config.path), "sha256": config.sha256},
-            "created_utc": _now(), **extra}
+            "kernels": kernels.mode(), "created_utc": _now(), **extra}
 
 
 def _entry(config: StudyConfig, study: str, fmt: str, run: RunResult | None, **extra) -> dict:
@@ -849,6 +882,7 @@ def sweep_study(config: StudyConfig, out: str | os.PathLike, *, mechanisms=None,
     """
     from core.output import OutputSession
 
+    choose_kernels(config, mechanisms, model, steps)
     files = planned_sweep_files(config, mechanisms, model, steps, exact, variant)
     t0 = time.perf_counter()
     machine = machine_info()
@@ -887,6 +921,8 @@ def error_study(config: StudyConfig, out: str | os.PathLike, *, mechanism: str |
     times."""
     from core.output import OutputSession
 
+    choose_kernels(config, [mechanism] if mechanism else [_default_error_mechanism(config)], "qsm",
+                   steps, len(variants or [PAPER_VARIANT]) * (1 + VARIANT_TIMING_REPEATS * (variants is not None)))
     files = planned_error_files(config, mechanism, steps, variants, variant_runs)
     t0 = time.perf_counter()
     machine = machine_info()
@@ -1012,4 +1048,5 @@ def check_mechanism(config: StudyConfig, name: str) -> MechanismCheck:
 
 def check_config(config: StudyConfig, mechanisms=None) -> list[MechanismCheck]:
     """``check_mechanism`` for each mechanism (all by default)."""
+    choose_kernels(config, mechanisms, sweeps_per_point=2)  # the trial sweep and the diagnostics'
     return [check_mechanism(config, n) for n in select_mechanisms(config, mechanisms)]

@@ -25,9 +25,11 @@ fails the parent compiles what it calls itself (slower and larger, same numbers)
 """
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from dataclasses import dataclass, field
+from pathlib import Path
 
 #: The kernel groups, in the order the report needs them.
 GROUPS = ("ksm", "qsm")
@@ -161,3 +163,126 @@ def start_background_compile(variants: list[str], groups=GROUPS) -> Warmup:
         except OSError:
             pass
     return warmup
+
+
+# --------------------------------------------------------------------------
+# Compiling in the background for the next run (``core.kernels``)
+# --------------------------------------------------------------------------
+#: The groups a detached compile knows: the closed-form finger's, and the generic linkage's.
+DETACHED_GROUPS = ("ksm", "qsm", "linkage")
+LOCK_NAME = "finger-compile.lock"
+
+
+def compile_linkage_kernels() -> None:
+    """Run, once, the generic model's KSM, QSM and derived columns on
+    configs/three-phalanx.yaml (fills the cache)."""
+    import numpy as np
+
+    from core.linkage_config import load_linkage_config
+    from core.linkage_design_map import warm_up
+    from core.model.linkage import api
+
+    warm_up()
+    cfg = load_linkage_config(Path(__file__).resolve().parents[1] / "configs" / "three-phalanx.yaml")
+    cl = next(iter(cfg.mechanisms.values()))
+    grid = np.linspace(cfg.sweep.start, cfg.sweep.start + 0.01 * (cfg.sweep.stop - cfg.sweep.start), 3)
+    rows = api.ksm_rows(cl.linkage, cl.q_closed, cl.mode_sign, grid)
+    api.qsm_rows(cl.linkage, rows[0], cl.mode_sign, grid)
+
+
+def _stamp(folder: Path, group: str) -> Path:
+    """The file saying ``group`` was compiled into ``folder`` by these sources and this numba."""
+    from importlib.metadata import version
+
+    from core.numba_cache import sources_digest
+
+    return folder / f"finger-{group}-{sources_digest()}-numba{version('numba')}.compiled"
+
+
+def _cache_folder() -> Path | None:
+    folder = os.environ.get("NUMBA_CACHE_DIR")  # set by core/__init__.py (core.numba_cache)
+    return Path(folder) if folder else None
+
+
+def start_detached(groups) -> bool:
+    """Start one silent, detached child (``python -m core.warmup GROUP ...``) compiling the
+    kernel ``groups`` whose stamp is missing from numba's cache folder; it outlives this
+    process. Returns whether one started. Nothing starts when every stamp is there, and a
+    child that finds another one holding the lock exits at once: one compiles at a time.
+    """
+    folder = _cache_folder()
+    if folder is None:
+        return False
+    todo = [g for g in groups if g in DETACHED_GROUPS and not _stamp(folder, g).exists()]
+    if not todo:
+        return False
+    env = {**os.environ, "FINGER_KERNELS": "compiled"}
+    try:
+        subprocess.Popen([sys.executable, "-m", "core.warmup", *todo], env=env,
+                         stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                         stderr=subprocess.DEVNULL, start_new_session=True, close_fds=True,
+                         cwd=Path(__file__).resolve().parents[1])
+    except OSError:
+        return False
+    return True
+
+
+def compile_detached(groups) -> None:
+    """The detached child: holding the lock, compile each group (the closed form's two at
+    once, in children of their own, as ``finger report`` does) and stamp it. Lowered
+    priority; killed at any point it leaves the cache as good as before (numba writes
+    each file atomically, and a group is stamped only once it is complete)."""
+    import fcntl
+
+    folder = _cache_folder()
+    if folder is None:
+        return
+    try:
+        os.nice(10)
+    except OSError:
+        pass
+    with open(folder / LOCK_NAME, "a") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            return  # another child is compiling
+        closed = [g for g in groups if g in GROUPS]
+        if closed:
+            warmup = start_background_compile(["paper"], groups=closed)
+            try:
+                for group in closed:
+                    warmup.wait(group)
+                    if warmup.children.get(group) is None or warmup.children[group].returncode == 0:
+                        _stamp(folder, group).touch()
+            finally:
+                warmup.finish()
+        if "linkage" in groups:
+            compile_linkage_kernels()
+            _stamp(folder, "linkage").touch()
+
+
+def wait_for_detached(timeout: float | None = None) -> bool:
+    """Block until no detached compile holds the lock of numba's cache folder (or
+    ``timeout`` [s] passed): True when none does. For a run that is about to compile
+    the same kernels itself, and for tests and benchmarks that must not race one."""
+    import fcntl
+    import time
+
+    folder = _cache_folder()
+    if folder is None or not (folder / LOCK_NAME).exists():
+        return True
+    deadline = None if timeout is None else time.monotonic() + timeout
+    with open(folder / LOCK_NAME, "a") as lock:
+        while True:
+            try:
+                fcntl.flock(lock, fcntl.LOCK_SH | fcntl.LOCK_NB)
+                fcntl.flock(lock, fcntl.LOCK_UN)
+                return True
+            except OSError:
+                if deadline is not None and time.monotonic() > deadline:
+                    return False
+                time.sleep(0.2)
+
+
+if __name__ == "__main__":  # python -m core.warmup GROUP ... (started by start_detached)
+    compile_detached(sys.argv[1:])

@@ -14,6 +14,7 @@ import numpy as np
 from . import ksm, points, qsm
 from .design import I_TH10, I_THP0, FingerDesign
 from .errors import EquilibriumNotFound, WorkspaceExit
+from .grid import qsm_grid  # noqa: F401  (re-exported)
 from .mechanism import NO_CONTACT, fill_kinematics, fill_springs, four_bar_workspace, new_workspace
 
 # Sweep row columns (ksm.C_*), named as in the datasets.
@@ -103,14 +104,6 @@ def ksm_sweep(design, rho0s, *, exact: bool = True, psi_start=None) -> Sweep:
     """
     p = design_vector(design)
     return Sweep("ksm", p, ksm_rows(p, rho0s, exact=exact, psi_start=psi_start))
-
-
-def qsm_grid(rho0_start: float, rho0_stop: float, step: float) -> np.ndarray:
-    """rho0 grid of a QSM run [m]: round((stop - start)/step) steps of ``step``."""
-    n = int(round((rho0_stop - rho0_start) / step))
-    if n < 1:
-        raise ValueError(f"QSM step {step} m does not fit in [{rho0_start}, {rho0_stop}] m")
-    return rho0_start + step * np.arange(n + 1)
 
 
 def qsm_sweep(design, rho0s, *, start: Sweep | None = None) -> Sweep:

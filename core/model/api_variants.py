@@ -16,15 +16,13 @@ from . import ksm
 from .api import Sweep, design_vector, ksm_sweep
 from .errors import EquilibriumNotFound, WorkspaceExit
 from .mechanism import four_bar_workspace
-from .qsm_variants import (
-    DEFAULT_VARIANT, MAX_EVENTS, VARIANT_DESCRIPTIONS, VARIANT_KERNELS, canonical_variant,
-)
+from .qsm_variants import MAX_EVENTS, VARIANT_KERNELS
+from .variant_names import DEFAULT_VARIANT, VARIANT_DESCRIPTIONS, VARIANTS, canonical_variant
 
 __all__ = [
     "VARIANTS", "VARIANT_DESCRIPTIONS", "DEFAULT_VARIANT", "VariantSweep",
     "canonical_variant", "qsm_variant_rows", "qsm_variant_sweep", "start_row",
 ]
-VARIANTS = tuple(VARIANT_KERNELS)  # for click.Choice(VARIANTS)
 
 
 @dataclass

@@ -27,10 +27,10 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import get_num_threads, njit, prange
 
 from . import api, ksm
 from .design import I_TH10, I_THP0, N_PARAMS
+from .jit import get_num_threads, njit, prange
 from .mechanism import NO_CONTACT, fill_kinematics, fill_springs, new_workspace
 from .statics import borrowed
 

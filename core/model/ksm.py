@@ -20,7 +20,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+
+from .jit import njit
 
 from .design import I_KRHO, I_L, I_TH10, I_THP0
 from .mechanism import (
@@ -175,7 +176,8 @@ def solve_from(psi_from, rho0_from, rho0_to, p, l_q, ws, S, psi_out):
     the rho0 increment (up to 2^12 sub-steps). Returns (status, iterations, |S|).
     On success ``ws`` holds the kinematics at psi_out.
     """
-    status, total, norm, _ = _solve_from(psi_from, rho0_from, rho0_to, p, l_q, ws, S, psi_out, EMPTY)
+    # np.int64: a constant would be typed as a literal and compile _solve_from once more.
+    status, total, norm, _ = _solve_from(psi_from, rho0_from, rho0_to, p, l_q, ws, S, psi_out, np.int64(EMPTY))
     return status, total, norm
 
 

@@ -8,7 +8,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+
+from .jit import njit
 
 from .design import I_KRHO
 from .ksm import C_LQ, C_RHO0, C_STATE, C_TH1, C_THP

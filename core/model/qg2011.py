@@ -21,7 +21,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
 from .design import (
     I_A, I_B, I_C, I_D, I_D1, I_E, I_G, I_K1, I_K2,
@@ -29,6 +28,7 @@ from .design import (
     I_TH20, I_TH30, I_TH40, I_THP0, I_THPC, I_XPC, I_XQC, I_YPC, I_YQC,
     I_COS_B, I_COS_GA, I_SIN_B, I_SIN_GA,
 )
+from .jit import acos, njit, sqrt
 
 N_PSI = 2  # generalized coordinates psi = (th_p, th_1)
 N_LAM = 3  # dependent four-bar joints lambda = (th_2, th_3, th_4)
@@ -64,7 +64,7 @@ def diagonal_length(th_1, p):
 def _diagonal_from_cos(c1, p):
     """``diagonal_length`` from c1 = cos th_1."""
     a, d = p[I_A], p[I_D]
-    return math.sqrt(a * a + d * d - 2.0 * a * d * c1)
+    return sqrt(a * a + d * d - 2.0 * a * d * c1)
 
 
 @njit(cache=True)
@@ -79,8 +79,8 @@ def four_bar_workspace(p):
     a, b, c, d = p[I_A], p[I_B], p[I_C], p[I_D]
     r_lo = max(abs(c - b), abs(a - d))
     r_hi = min(b + c, a + d)
-    lo = math.acos(min(1.0, max(-1.0, (a * a + d * d - r_lo * r_lo) / (2.0 * a * d))))
-    hi = math.acos(min(1.0, max(-1.0, (a * a + d * d - r_hi * r_hi) / (2.0 * a * d))))
+    lo = acos(min(1.0, max(-1.0, (a * a + d * d - r_lo * r_lo) / (2.0 * a * d))))
+    hi = acos(min(1.0, max(-1.0, (a * a + d * d - r_hi * r_hi) / (2.0 * a * d))))
     return lo, hi
 
 
@@ -97,7 +97,7 @@ def _four_bar_cosines(r, p):
 @njit(cache=True, inline='always')
 def _four_bar_angles(uA, uB, uC, uD, uE):
     """(th_2, th_3, th_4) [rad] from ``_four_bar_cosines``, Eq. (12)."""
-    return math.acos(uA) + math.acos(uB), math.acos(uC), math.acos(uD) + math.acos(uE)
+    return acos(uA) + acos(uB), acos(uC), acos(uD) + acos(uE)
 
 
 @njit(cache=True)
@@ -164,7 +164,7 @@ def _acos_chain(u, du, ddu):
     Infinite at |u| = 1 (a workspace boundary); ``error_model="numpy"`` makes
     that an inf for ``fill_kinematics`` to reject instead of an exception."""
     w = 1.0 - u * u
-    sw = math.sqrt(w)
+    sw = sqrt(w)
     return -du / sw, -ddu / sw - u * du * du / (w * sw)
 
 
@@ -285,7 +285,7 @@ def _actuator_jacobian_from(rho, sp, s1, sd, p):
 @njit(cache=True)
 def _actuator_hessian_from(q, q_p, q_1, q_pp, q_p1, q_11):
     """d2 rho / d psi2 from q = rho^2 and its derivatives: rho_ij = q_ij/(2 rho) - rho_i rho_j / rho."""
-    rho = math.sqrt(q)
+    rho = sqrt(q)
     h_p, h_1 = q_p / (2 * rho), q_1 / (2 * rho)
     return (q_pp / (2 * rho) - h_p * h_p / rho,
             q_p1 / (2 * rho) - h_p * h_1 / rho,
@@ -300,7 +300,7 @@ def actuator_length(th_p, th_1, p):
                - 2 d_1 l cos(th'_p - th'_1)), th'_p = th_p - alpha + gamma,
     th'_1 = th_1 - beta.
     """
-    return math.sqrt(_actuator_terms(th_p, th_1, p)[0])
+    return sqrt(_actuator_terms(th_p, th_1, p)[0])
 
 
 @njit(cache=True)
@@ -309,7 +309,7 @@ def actuator_jacobian(th_p, th_1, p):
     h_p = l/rho (r_1 sin th'_p + d_1 sin(th'_p - th'_1)),
     h_1 = -d_1/rho (r_1 sin th'_1 + l sin(th'_p - th'_1))."""
     cp, sp, c1, s1, cd, sd = _actuator_angles(th_p, th_1, p)
-    rho = math.sqrt(_actuator_terms_from(cp, sp, c1, s1, cd, sd, p)[0])
+    rho = sqrt(_actuator_terms_from(cp, sp, c1, s1, cd, sd, p)[0])
     return _actuator_jacobian_from(rho, sp, s1, sd, p)
 
 
@@ -577,7 +577,7 @@ def _fill_kinematics(th_p, th_1, p, l_q, lam, G, dG, rho, H, dH, x, J, dJ, frame
     cp, sp = math.cos(th_p), math.sin(th_p)
     cp_, sp_, c1_, s1_, cd_, sd_ = _actuator_angles_from(cp, sp, c1, s1, p)
     q, q_p, q_1, q_pp, q_p1, q_11 = _actuator_terms_from(cp_, sp_, c1_, s1_, cd_, sd_, p)
-    rho[0] = math.sqrt(q)
+    rho[0] = sqrt(q)
     H[0, 0], H[0, 1] = _actuator_jacobian_from(rho[0], sp_, s1_, sd_, p)
     h_pp, h_p1, h_11 = _actuator_hessian_from(q, q_p, q_1, q_pp, q_p1, q_11)
     dH[0, 0, 0], dH[0, 0, 1], dH[0, 1, 0], dH[0, 1, 1] = h_pp, h_p1, h_p1, h_11

@@ -9,7 +9,8 @@ Rows use the column layout of ``ksm.py``. Units: rho0 [m], angles [rad].
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+
+from .jit import njit
 
 from .ksm import OK, OUT_OF_WORKSPACE, _write_row
 from .mechanism import BOTH_CONTACTS, contact_rule, fill_kinematics, fill_springs, frozen_l_q, new_workspace

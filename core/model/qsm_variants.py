@@ -36,8 +36,8 @@ a step, and the geometric rule alone would make the state chatter.
 Every kernel has the signature and row layout of ``qsm.sweep`` (columns
 ``ksm.C_*``; residual_norm is not computed and left 0, as in ``qsm.py``;
 newton_iterations counts the corrector iterations spent reaching the row).
-``VARIANT_KERNELS`` maps each variant name to its kernel (the paper's
-``qsm.sweep`` included), for ``click.Choice`` and for ``api_variants.py``.
+``VARIANT_KERNELS`` maps each variant name (``variant_names.VARIANTS``) to its kernel
+(the paper's ``qsm.sweep`` included), for ``api_variants.py``.
 Units: rho0 [m], angles [rad], T [rad/m], S [N*m].
 """
 from __future__ import annotations
@@ -45,7 +45,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+
+from .jit import njit
 
 from . import qsm
 from .ksm import C_LQ, C_RHO0, C_STATE, C_TH1, C_THP, OK, OUT_OF_WORKSPACE, _write_row
@@ -56,6 +57,7 @@ from .mechanism import (
 from .qg2011 import distal_angle, four_bar
 from .statics import borrowed, residual_into
 from .stiffness import stiffness_into, transmission_from_stiffness, transmission_from_workspace
+from .variant_names import DEFAULT_VARIANT, VARIANT_DESCRIPTIONS, VARIANTS, canonical_variant  # noqa: F401
 
 STEP_FAILED = 1  # K_M singular or a non-finite step: reported as EquilibriumNotFound
 EVENT_RHO0_TOL = 1e-13  # [m] bracket width at which an event inside a step is located
@@ -326,45 +328,40 @@ def _variant_sweep(rho0s, p, psi_start, state0, l_q0, event, heun, corrector, ou
     return row, OK, -1
 
 
-# One kernel per variant, each with qsm.sweep's signature, so that callers treat
-# the paper's algorithm and the variants alike.
-@njit(cache=True)
+# One entry point per variant, each with qsm.sweep's signature, so that callers treat
+# the paper's algorithm and the variants alike. They are called from Python, so the
+# flags reach ``variant_sweep`` as plain booleans: one compiled signature serves every
+# variant (constant flags from compiled code would compile one specialization each).
 def sweep_event(rho0s, p, psi_start, state0, l_q0, out):
     """Euler predictor, contact events located inside the step."""
     return variant_sweep(rho0s, p, psi_start, state0, l_q0, True, False, False, out)
 
 
-@njit(cache=True)
 def sweep_corrector(rho0s, p, psi_start, state0, l_q0, out):
     """Euler predictor, one Newton iteration per step, end-of-predictor contact switching."""
     return variant_sweep(rho0s, p, psi_start, state0, l_q0, False, False, True, out)
 
 
-@njit(cache=True)
 def sweep_heun(rho0s, p, psi_start, state0, l_q0, out):
     """Heun predictor, the paper's end-of-step contact switching."""
     return variant_sweep(rho0s, p, psi_start, state0, l_q0, False, True, False, out)
 
 
-@njit(cache=True)
 def sweep_event_corrector(rho0s, p, psi_start, state0, l_q0, out):
     """Euler predictor, one Newton iteration per step, events located inside the step."""
     return variant_sweep(rho0s, p, psi_start, state0, l_q0, True, False, True, out)
 
 
-@njit(cache=True)
 def sweep_event_heun(rho0s, p, psi_start, state0, l_q0, out):
     """Heun predictor, events located inside the step."""
     return variant_sweep(rho0s, p, psi_start, state0, l_q0, True, True, False, out)
 
 
-@njit(cache=True)
 def sweep_heun_corrector(rho0s, p, psi_start, state0, l_q0, out):
     """Heun predictor, one Newton iteration per step, end-of-predictor contact switching."""
     return variant_sweep(rho0s, p, psi_start, state0, l_q0, False, True, True, out)
 
 
-@njit(cache=True)
 def sweep_event_heun_corrector(rho0s, p, psi_start, state0, l_q0, out):
     """Heun predictor, one Newton iteration per step, events located inside the step."""
     return variant_sweep(rho0s, p, psi_start, state0, l_q0, True, True, True, out)
@@ -382,18 +379,6 @@ VARIANT_KERNELS = {
     "heun+corrector": sweep_heun_corrector,
     "event+heun+corrector": sweep_event_heun_corrector,
 }
-DEFAULT_VARIANT = "paper"
-VARIANT_DESCRIPTIONS = {
-    "paper": "the paper's QSM: Euler step, contact tested at the end of the step (Sect. 3.3.3)",
-    "event": "Euler step split at a contact event located by root finding: no penetration",
-    "corrector": "Euler step + one Newton iteration on S = 0 at the new rho0 (K_M at the prediction)",
-    "heun": "second-order (Heun) predictor, contact tested at the end of the step",
-    "event+corrector": "corrector, with contact events located on the corrected path",
-    "event+heun": "Heun predictor, with contact events located on its path",
-    "heun+corrector": "Heun predictor + one Newton iteration",
-    "event+heun+corrector": "Heun predictor + one Newton iteration, events located",
-}
-_PARTS = ("event", "heun", "corrector")
 
 
 @njit(cache=True)
@@ -432,17 +417,3 @@ def distal_angles(rows, p):
         if lo < th_1 < hi:
             out[r] = distal_angle(four_bar(th_1, p)[0], p)
     return out
-
-
-def canonical_variant(name: str) -> str:
-    """The registry key for a variant written in any order ("corrector+event" -> "event+corrector").
-
-    Raises ValueError naming the variant and the known ones.
-    """
-    parts = [s.strip().lower() for s in str(name).split("+") if s.strip()]
-    if parts == ["paper"]:
-        return "paper"
-    if not parts or len(set(parts)) != len(parts) or any(s not in _PARTS for s in parts):
-        raise ValueError(f"unknown QSM variant {name!r} (known: {', '.join(VARIANT_KERNELS)})")
-    key = "+".join(s for s in _PARTS if s in parts)
-    return key

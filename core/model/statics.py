@@ -12,52 +12,15 @@ forces [N], V [J], angles [rad], lengths [m].
 
 Speed: the kernels write into the workspace and allocate nothing; the small
 ones on the hot path are ``inline='always'`` and the loops pass ``borrowed``
-workspaces, because a compiled call taking the 22-array workspace costs more
+(``core.model.jit``) workspaces, because a compiled call taking the 22-array workspace costs more
 in reference counting than these kernels' arithmetic.
 """
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, types
-from numba.core import cgutils
-from numba.extending import intrinsic
 
+from .jit import borrowed, njit  # noqa: F401  (borrowed: re-exported to the solvers)
 from .mechanism import fill_kinematics, fill_springs, new_workspace
-
-
-def _unreferenced_view(context, builder, ty, value):
-    """LLVM value of an array of type ``ty`` viewing ``value``'s memory, without a meminfo."""
-    src = context.make_array(ty)(context, builder, value=value)
-    dst = context.make_array(ty)(context, builder)
-    dst.meminfo = cgutils.get_null_value(dst.meminfo.type)
-    dst.parent = cgutils.get_null_value(dst.parent.type)
-    dst.nitems, dst.itemsize, dst.data = src.nitems, src.itemsize, src.data
-    dst.shape, dst.strides = src.shape, src.strides
-    return dst._getvalue()
-
-
-@intrinsic
-def borrowed(typingctx, arrays):
-    """An array, or a tuple of arrays (a workspace), as views that are not reference counted.
-
-    Numba increfs and decrefs every array of every argument at each call of a
-    compiled function (two atomic operations per array); with the workspace's
-    22 arrays that costs more than the arithmetic of a Newton iteration or a
-    QSM step. The hot loops therefore pass borrowed views to their callees.
-    Rule: only borrow what the caller keeps alive for the whole call, i.e. a
-    function's own arguments, and never return a borrowed view.
-    """
-    if isinstance(arrays, types.Array):
-        def codegen(context, builder, sig, args):
-            return _unreferenced_view(context, builder, arrays, args[0])
-        return arrays(arrays), codegen
-    if isinstance(arrays, types.BaseTuple) and all(isinstance(t, types.Array) for t in arrays):
-        def codegen(context, builder, sig, args):
-            views = [_unreferenced_view(context, builder, t, builder.extract_value(args[0], i))
-                     for i, t in enumerate(arrays)]
-            return context.make_tuple(builder, arrays, views)
-        return arrays(arrays), codegen
-    return None
 
 
 @njit(cache=True, inline='always')

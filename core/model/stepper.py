@@ -14,7 +14,8 @@ SI units: rho0 [m], angles [rad], l_q [m].
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+
+from .jit import njit
 
 from . import api, ksm
 from .mechanism import fill_springs, new_workspace

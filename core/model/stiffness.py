@@ -23,7 +23,8 @@ functions returning new matrices wrap the same kernels.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+
+from .jit import njit
 
 from .statics import borrowed, contact_force, prepared_workspace
 

@@ -178,8 +178,9 @@ def gather(config: StudyConfig, out_dir: Path, *, overwrite: bool = False,
            progress: Progress | None = None) -> ReportData:
     """The report's data: reuse the runs of ``out_dir`` made from this config, run
     the missing studies there, then read every needed Parquet file."""
-    from core import studies
+    from core import kernels, studies
 
+    kernels.compiled_run()  # the error study's 10^5-step runs need the compiled kernels
     out_dir = Path(out_dir)
     name = figure_mechanism(config)
     ksm_files, err_files = needed_files(config)

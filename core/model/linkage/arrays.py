@@ -165,21 +165,3 @@ def new_work(lk: Linkage) -> Work:
         contact_pt=np.zeros((C, 2)), state=np.zeros(C, dtype=np.int64),
         q_keep=np.zeros((5, m)), k_scale=np.ones(C),
     )
-
-
-def _identity(x):
-    return x
-
-
-def _borrow():
-    """``core.model.statics.borrowed`` when compiling; the identity when numba runs the
-    kernels as plain Python (NUMBA_DISABLE_JIT), where intrinsics cannot run."""
-    from numba import config
-
-    if config.DISABLE_JIT:
-        return _identity
-    from core.model.statics import borrowed as compiled
-    return compiled
-
-
-borrowed = _borrow()

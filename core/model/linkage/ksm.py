@@ -32,9 +32,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
-from .arrays import STICK, V_CUR, V_GUESS, V_STEP, V_T, V_TRIAL, borrowed
+from ..jit import borrowed, njit
+from .arrays import STICK, V_CUR, V_GUESS, V_STEP, V_T, V_TRIAL
 from .kinematics import configure, solve_in_place, world_point
 from .statics import contact_axes, line_depth, release_value, statics_into, transmission_into
 

@@ -14,9 +14,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
-from .arrays import PRISMATIC, ROTARY, borrowed, new_work
+from ..jit import borrowed, njit
+from .arrays import PRISMATIC, ROTARY, new_work
 from .kinematics import configure
 from .ksm import R_Q, R_STATE, R_U
 from .statics import (contact_force, contact_point, joint_angle, line_depth, spring_length,

@@ -9,9 +9,8 @@ turned tensile). Rows use ``ksm.R_*``. Units: u as the actuator's, angles [rad].
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
-from .arrays import borrowed
+from ..jit import borrowed, njit
 from .kinematics import configure
 from .ksm import (OK, OUT_OF_WORKSPACE, NOT_CONVERGED, _foot_on_segment, _write_row,
                   event_values_into, switch_contact)

@@ -1,0 +1,18 @@
+"""The rho0 grid of a QSM run, importable without the kernels (before ``core.model.jit``
+fixes the kernel mode). SI units: rho0 and steps [m]."""
+from __future__ import annotations
+
+import numpy as np
+
+
+def qsm_steps(rho0_start: float, rho0_stop: float, step: float) -> int:
+    """Steps of a QSM run from ``rho0_start`` to ``rho0_stop`` [m] by ``step`` [m]."""
+    return int(round((rho0_stop - rho0_start) / step))
+
+
+def qsm_grid(rho0_start: float, rho0_stop: float, step: float) -> np.ndarray:
+    """rho0 grid of a QSM run [m]: round((stop - start)/step) steps of ``step``."""
+    n = qsm_steps(rho0_start, rho0_stop, step)
+    if n < 1:
+        raise ValueError(f"QSM step {step} m does not fit in [{rho0_start}, {rho0_stop}] m")
+    return rho0_start + step * np.arange(n + 1)
