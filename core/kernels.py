@@ -44,12 +44,17 @@ def choose(work: float, groups=("ksm", "qsm")) -> str:
         return jit.choose(wanted)
     if jit.is_fixed():  # kernels already loaded in this process (a library caller)
         return jit.mode()
-    mode = jit.choose(jit.PYTHON if work <= PYTHON_MAX_WORK else jit.COMPILED)
+    mode = jit.choose(auto_mode(work))
     if mode == jit.PYTHON and os.environ.get(BACKGROUND_ENV, "1").strip() != "0":
         from core.warmup import start_detached
 
         start_detached(groups)
     return mode
+
+
+def auto_mode(work: float) -> str:
+    """The mode "auto" picks for a run of ``work`` units."""
+    return jit.PYTHON if work <= PYTHON_MAX_WORK else jit.COMPILED
 
 
 def compiled_run() -> str:

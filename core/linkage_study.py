@@ -243,8 +243,10 @@ def diagnostics_summary(cfg: LinkageStudyConfig, d: dict) -> list[str]:
 # --- writing -----------------------------------------------------------------
 def _provenance(cfg, study, extra):
     import datetime as dt
+
+    from core import kernels
     return {"tool": "finger", "version": tool_version(), "study": study,
-            "config": {"path": str(cfg.path), "sha256": cfg.sha256},
+            "config": {"path": str(cfg.path), "sha256": cfg.sha256}, "kernels": kernels.mode(),
             "created_utc": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"), **extra}
 
 

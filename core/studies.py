@@ -636,11 +636,18 @@ def sweep_variant(config: StudyConfig, model: str, variant: str | None) -> str |
 
 def choose_kernels(config: StudyConfig, mechanisms=None, model: str = "ksm", steps=None,
                    variants: int = 1, sweeps_per_point: int = 1) -> str:
-    """Fix the kernel mode (``core.kernels.choose``) for a run of ``model`` on
-    ``mechanisms`` from its size, before any kernel is imported: the KSM's points
-    (``sweeps_per_point`` sweeps each), or each QSM step's points, each with its
-    exact KSM reference, for each of ``variants``. Returns the mode."""
+    """Fix the kernel mode (``core.kernels.choose``) for a run from its size
+    (``run_work``), before any kernel is imported. Returns the mode."""
     from core import kernels
+
+    return kernels.choose(run_work(config, mechanisms, model, steps, variants, sweeps_per_point))
+
+
+def run_work(config: StudyConfig, mechanisms=None, model: str = "ksm", steps=None,
+             variants: int = 1, sweeps_per_point: int = 1) -> int:
+    """The size of a run of ``model`` on ``mechanisms`` in ``core.kernels`` work units:
+    the KSM's points (``sweeps_per_point`` sweeps of each), or each QSM step's points,
+    each with its exact KSM reference, for each of ``variants``."""
     from core.model.grid import qsm_steps
 
     names = select_mechanisms(config, mechanisms)
@@ -651,7 +658,7 @@ def choose_kernels(config: StudyConfig, mechanisms=None, model: str = "ksm", ste
         work = 2 * points * variants
     else:
         work = sw.points * sweeps_per_point
-    return kernels.choose(work * len(names))
+    return work * len(names)
 
 
 def _plan_sweep(config, mechanisms, model, steps, check_reach=True):
@@ -882,11 +889,12 @@ def sweep_study(config: StudyConfig, out: str | os.PathLike, *, mechanisms=None,
     """
     from core.output import OutputSession
 
-    choose_kernels(config, mechanisms, model, steps)
+    kernel_mode = choose_kernels(config, mechanisms, model, steps)
     files = planned_sweep_files(config, mechanisms, model, steps, exact, variant)
     t0 = time.perf_counter()
     machine = machine_info()
     study = {"study": "sweep", "model": model, "switching": "exact" if exact else "paper",
+             "kernels": kernel_mode,
              "config_path": str(config.path), "config_sha256": config.sha256,
              "tool_version": tool_version(), "created_utc": _now(), "machine": machine}
     if model == "qsm":
@@ -921,12 +929,13 @@ def error_study(config: StudyConfig, out: str | os.PathLike, *, mechanism: str |
     times."""
     from core.output import OutputSession
 
-    choose_kernels(config, [mechanism] if mechanism else [_default_error_mechanism(config)], "qsm",
-                   steps, len(variants or [PAPER_VARIANT]) * (1 + VARIANT_TIMING_REPEATS * (variants is not None)))
+    kernel_mode = choose_kernels(
+        config, [mechanism or _default_error_mechanism(config)], "qsm", steps,
+        len(variants or [PAPER_VARIANT]) * (1 + VARIANT_TIMING_REPEATS * (variants is not None)))
     files = planned_error_files(config, mechanism, steps, variants, variant_runs)
     t0 = time.perf_counter()
     machine = machine_info()
-    study = {"study": "error-study", "config_path": str(config.path),
+    study = {"study": "error-study", "kernels": kernel_mode, "config_path": str(config.path),
              "config_sha256": config.sha256, "tool_version": tool_version(),
              "created_utc": _now(), "machine": machine}
     with OutputSession(Path(out), overwrite, study) as session:

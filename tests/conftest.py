@@ -1,4 +1,5 @@
 """Shared fixtures: the paper's designs and a grid of configurations inside the workspace."""
+import os
 import signal
 
 import numpy as np
@@ -9,6 +10,12 @@ import pytest
 # to a `finger` process need Ctrl-C's default handling there.
 if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
     signal.signal(signal.SIGINT, signal.default_int_handler)
+
+# The tests run the compiled kernels unless one asks for the other mode (a process keeps
+# the mode its first kernel import fixed), and start no background compile that would
+# race them for the cache and the cores (core.kernels). Subprocesses inherit both.
+os.environ.setdefault("FINGER_KERNELS", "compiled")
+os.environ.setdefault("FINGER_BACKGROUND_COMPILE", "0")
 
 from core.model.design import paper_design
 
