@@ -11,9 +11,9 @@ unit takes about a quarter of a millisecond, while loading the compiled
 kernels takes about a second and compiling them, once, half a minute or more
 (``make bench``, rows of ``bench/bench_compile.py``).
 
-A run that went uncompiled under "auto" starts, unless ``FINGER_BACKGROUND_COMPILE``
-is 0, one detached child that compiles the kernels into numba's cache for the
-next, larger run (``core.warmup.start_detached``).
+A run that went uncompiled under "auto" starts when it ends, unless
+``FINGER_BACKGROUND_COMPILE`` is 0, one detached child that compiles the kernels
+into numba's cache for the next, larger run (``core.warmup.start_detached``).
 
 Every dataset records the mode in its provenance (``mode()``, key ``kernels``): the two
 can differ at round-off (they do not on the paper's sweeps; the tests bound it).
@@ -46,9 +46,11 @@ def choose(work: float, groups=("ksm", "qsm")) -> str:
         return jit.mode()
     mode = jit.choose(auto_mode(work))
     if mode == jit.PYTHON and os.environ.get(BACKGROUND_ENV, "1").strip() != "0":
+        import atexit
+
         from core.warmup import start_detached
 
-        start_detached(groups)
+        atexit.register(start_detached, groups)  # once this run is over: it keeps both cores
     return mode
 
 

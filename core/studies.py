@@ -635,18 +635,18 @@ def sweep_variant(config: StudyConfig, model: str, variant: str | None) -> str |
 
 
 def choose_kernels(config: StudyConfig, mechanisms=None, model: str = "ksm", steps=None,
-                   variants: int = 1, sweeps_per_point: int = 1) -> str:
+                   variants: int = 1) -> str:
     """Fix the kernel mode (``core.kernels.choose``) for a run from its size
     (``run_work``), before any kernel is imported. Returns the mode."""
     from core import kernels
 
-    return kernels.choose(run_work(config, mechanisms, model, steps, variants, sweeps_per_point))
+    return kernels.choose(run_work(config, mechanisms, model, steps, variants))
 
 
 def run_work(config: StudyConfig, mechanisms=None, model: str = "ksm", steps=None,
-             variants: int = 1, sweeps_per_point: int = 1) -> int:
+             variants: int = 1) -> int:
     """The size of a run of ``model`` on ``mechanisms`` in ``core.kernels`` work units:
-    the KSM's points (``sweeps_per_point`` sweeps of each), or each QSM step's points,
+    the KSM's points, or each QSM step's points,
     each with its exact KSM reference, for each of ``variants``."""
     from core.model.grid import qsm_steps
 
@@ -657,7 +657,7 @@ def run_work(config: StudyConfig, mechanisms=None, model: str = "ksm", steps=Non
                      for s in (steps or config.qsm_steps) if s > 0 and math.isfinite(s))
         work = 2 * points * variants
     else:
-        work = sw.points * sweeps_per_point
+        work = sw.points
     return work * len(names)
 
 
@@ -1037,7 +1037,7 @@ def check_mechanism(config: StudyConfig, name: str) -> MechanismCheck:
     lo, hi = four_bar_workspace(p)
     problems: list[Exception] = list(reach_problems(config, name))
     th_pc = float(p[I_THPC])
-    visited, events = None, []
+    visited, events, run = None, [], None
     if not problems:
         try:
             run = run_ksm(config, name, exact=True)
@@ -1052,10 +1052,12 @@ def check_mechanism(config: StudyConfig, name: str) -> MechanismCheck:
         th_pc=th_pc, th_qc=float(second_contact_angle(th_pc, p)), l_p=float(p[I_LP]),
         l_q=float(second_contact_distance(th_pc, p)), m=float(p[I_M]),
         sweep_th_1=visited, events_rho0=events, problems=problems,
-        diagnostics=diagnose_design(p, config.sweep.rho0_grid()))
+        # The trial sweep's own diagnostics (the same sweep); diagnose_design says where
+        # and why a sweep that could not run fails.
+        diagnostics=run.diagnostics if run is not None else diagnose_design(p, config.sweep.rho0_grid()))
 
 
 def check_config(config: StudyConfig, mechanisms=None) -> list[MechanismCheck]:
     """``check_mechanism`` for each mechanism (all by default)."""
-    choose_kernels(config, mechanisms, sweeps_per_point=2)  # the trial sweep and the diagnostics'
+    choose_kernels(config, mechanisms)
     return [check_mechanism(config, n) for n in select_mechanisms(config, mechanisms)]

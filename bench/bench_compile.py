@@ -1,0 +1,165 @@
+"""Cold starts: the first run of a command on an empty numba cache, and what it compiles.
+
+Each command runs once as a fresh process of the installed venv with an empty
+``NUMBA_CACHE_DIR``, kernels in the default mode (``--kernels auto``,
+``core.kernels``). ``bench/compile_trace/sitecustomize.py`` records every
+numba compilation of that process and of the children it starts: the
+"compiling" rows are the CPU seconds spent compiling, summed over the processes
+(two compile at once on two cores, so they can exceed the wall time).
+A run that went uncompiled starts, as it ends, a background compile for the
+next run; after the first command, its seconds are a row of their own (the
+benchmark waits for it; the other commands run with it turned off).
+
+    python -m bench.bench_compile             # the rows
+    python -m bench.bench_compile --kernels   # compile seconds per kernel (docs/performance.md)
+"""
+from __future__ import annotations
+
+import collections
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from bench import Row
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER = str(ROOT / "configs" / "paper.yaml")
+THREE = str(ROOT / "configs" / "three-phalanx.yaml")
+TRACE = ROOT / "bench" / "compile_trace"
+#: command label -> (finger arguments, target wall time [s] on an empty cache or None)
+COMMANDS = {
+    "finger sweep configs/paper.yaml -m a": (["sweep", PAPER, "-m", "a"], 10.0),
+    "finger check configs/paper.yaml": (["check", PAPER], 10.0),
+    "finger sweep configs/paper.yaml -m a --model qsm --step 20um": (
+        ["sweep", PAPER, "-m", "a", "--model", "qsm", "--step", "20um"], 10.0),
+    "finger sweep configs/paper.yaml -m a --model qsm (0.2 mm .. 0.2 um)": (
+        ["sweep", PAPER, "-m", "a", "--model", "qsm"], None),
+    "finger report": (["report"], 40.0),
+    "finger sweep configs/three-phalanx.yaml": (["sweep", THREE], None),
+}
+
+
+def _compile_seconds(records) -> tuple[float, dict]:
+    """(CPU seconds spent compiling, summed over processes; kernel -> its own CPU
+    seconds) from the trace records: a kernel's own seconds exclude those of the
+    kernels compiled inside its compilation. CPU time, so that the figures depend
+    less on what else the machine runs than wall times would."""
+    by_pid = collections.defaultdict(list)
+    for r in records:
+        by_pid[r["pid"]].append(r)
+    total, own = 0.0, collections.Counter()
+    for recs in by_pid.values():
+        recs.sort(key=lambda r: (r["start"], -r["end"]))
+        stack = []
+        for r in recs:
+            r["inner"] = 0.0
+            while stack and stack[-1]["end"] <= r["start"]:
+                stack.pop()
+            if stack:
+                stack[-1]["inner"] += r["cpu"]
+            else:
+                total += r["cpu"]
+            stack.append(r)
+        for r in recs:
+            name = r["kernel"]
+            name = "(numba's own overloads)" if name.startswith("numba.") else name.removeprefix("core.model.")
+            own[name] += r["cpu"] - r["inner"]
+    return total, dict(own)
+
+
+def cold_run(args, tmp: Path, background: bool = True) -> dict:
+    """``finger ARGS`` with empty caches: wall time [s], compile seconds (foreground
+    process and its children; the background compile it leaves, separately) and the
+    seconds per kernel."""
+    cache, out, trace = tmp / "numba", tmp / "out", tmp / "trace.jsonl"
+    for path in (cache, out):
+        shutil.rmtree(path, ignore_errors=True)
+    trace.unlink(missing_ok=True)
+    cache.mkdir(parents=True)
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache), "FINGER_COMPILE_TRACE": str(trace), "PYTHONPATH": os.pathsep.join([str(TRACE), str(ROOT)])}
+    env.pop("FINGER_KERNELS", None)
+    env["FINGER_BACKGROUND_COMPILE"] = "1" if background else "0"
+    cmd = [sys.executable, "-c", "import sys; from cli.main import main; sys.argv[0] = 'finger'; main()",
+           "-q", "-o", str(out), *args]
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        raise RuntimeError(f"finger {' '.join(args)} failed: {proc.stderr.strip()[-400:]}")
+    # A detached background compile (a session of its own) appends to the same trace after
+    # the command exits: wait for its lock, then tell its records by their session.
+    t1 = time.perf_counter()
+    _wait_for_lock(cache)
+    background = time.perf_counter() - t1
+    records = [json.loads(line) for line in trace.read_text().splitlines()] if trace.exists() else []
+    ours = os.getsid(0)
+    compiled, kernels = _compile_seconds([r for r in records if r["sid"] == ours])
+    bg_compiled, bg_kernels = _compile_seconds([r for r in records if r["sid"] != ours])
+    return {"wall": wall, "compiled": compiled, "kernels": kernels, "background_wall": background,
+            "background_compiled": bg_compiled, "background_kernels": bg_kernels}
+
+
+def _wait_for_lock(cache: Path) -> None:
+    """Until no background compile holds the cache's lock (``core.warmup``)."""
+    import fcntl
+
+    from core.warmup import LOCK_NAME
+
+    time.sleep(1.0)  # the detached child takes the lock once started
+    lock = cache / LOCK_NAME
+    if not lock.exists():
+        return
+    with open(lock, "a") as f:
+        fcntl.flock(f, fcntl.LOCK_SH)
+
+
+def run(commands=None) -> list[Row]:
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="bench-compile-") as tmp:
+        for k, (label, (args, target)) in enumerate(COMMANDS.items()):
+            if commands is not None and label not in commands:
+                continue
+            r = cold_run(args, Path(tmp), background=k == 0)  # one background compile is enough
+            rows.append(Row(f"first `{label}`, empty numba cache [s]", r["wall"], target, None, None))
+            rows.append(Row(f"  compiling, CPU seconds summed over its processes [s]", r["compiled"], None, None, None))
+            if r["background_compiled"]:
+                rows.append(Row("  then compiling in the background for the next run, wall [s] "
+                                f"(CPU {r['background_compiled']:.0f} s summed)",
+                                r["background_wall"], None, None, None))
+    return rows
+
+
+def kernel_table() -> str:
+    """Markdown: compile seconds per kernel, per cold command (``docs/performance.md``)."""
+    per_command = {}
+    with tempfile.TemporaryDirectory(prefix="bench-compile-") as tmp:
+        for label in ("finger report", "finger sweep configs/three-phalanx.yaml"):
+            r = cold_run(COMMANDS[label][0], Path(tmp))
+            per_command[label] = {**r["kernels"]}
+            for k, v in r["background_kernels"].items():
+                per_command[label][k] = per_command[label].get(k, 0.0) + v
+    names = sorted({k for d in per_command.values() for k in d},
+                   key=lambda k: -max(d.get(k, 0.0) for d in per_command.values()))
+    lines = ["| kernel | " + " | ".join(f"`{c}` [s]" for c in per_command) + " |",
+             "|---|" + "---:|" * len(per_command)]
+    for name in names:
+        cells = [f"{d[name]:.2f}" if name in d else "-" for d in per_command.values()]
+        lines.append(f"| `{name}` | " + " | ".join(cells) + " |")
+    lines.append("| **total** | " + " | ".join(f"**{sum(d.values()):.1f}**" for d in per_command.values()) + " |")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    if "--kernels" in sys.argv:
+        print(kernel_table())
+    else:
+        from bench.__main__ import print_table
+
+        t0 = time.perf_counter()
+        from bench import machine
+        print_table([("cold starts (bench/bench_compile.py)", run())], machine(), time.perf_counter() - t0)
