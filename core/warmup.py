@@ -105,7 +105,10 @@ def group_kernels(group: str, variants: list[str]) -> list:
         from core.model import ksm, points
         from core.model.qsm_variants import distal_angles, polished_rows
         return [ksm.sweep, points.evaluate, points.stiffness_terms_rows, polished_rows, distal_angles]
-    return qsm_kernels(variants)
+    from core.model import qsm
+    from core.model.qsm_variants import variant_sweep
+    # Every variant but the paper's runs the one compiled variant_sweep.
+    return [qsm.sweep] + ([variant_sweep] if any(v != "paper" for v in variants) else [])
 
 
 def is_cached(dispatcher) -> bool:
