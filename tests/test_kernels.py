@@ -179,3 +179,19 @@ def test_background_compile_starts_only_for_missing_groups(tmp_path, monkeypatch
     for group in warmup.DETACHED_GROUPS:
         warmup._stamp(tmp_path, group).touch()
     assert not warmup.start_detached(warmup.DETACHED_GROUPS)  # every group compiled already
+
+
+def test_a_singular_design_fails_alike_uncompiled(tmp_path):
+    """Every joint stiffness zero: K_M is singular; both modes report the division by zero
+    (tests/test_bad_input.py checks the compiled one)."""
+    import yaml
+
+    data = yaml.safe_load(PAPER.read_text())
+    data["mechanisms"]["a"]["stiffness"]["k_1"] = "0 N*mm/rad"
+    config = tmp_path / "singular.yaml"
+    config.write_text(yaml.safe_dump(data))
+    env = {**os.environ, kernels.BACKGROUND_ENV: "0"}
+    proc = subprocess.run([sys.executable, "-m", "cli.main", "--kernels", "python", "-o", str(tmp_path),
+                           "sweep", str(config), "-m", "a"], cwd=ROOT, env=env, capture_output=True, text=True)
+    assert proc.returncode == 3, proc.stderr
+    assert "mechanism a (ksm-exact): numerical failure in the model (division by zero)" in proc.stderr

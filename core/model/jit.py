@@ -6,17 +6,21 @@ on disk). In the **python** mode it returns the function itself and numba is
 never imported: the same code runs in the interpreter, which for a small run
 (a few hundred equilibria) is much faster than compiling it first. Which one a
 process uses is fixed when the first kernel module is imported (``mode``);
-``finger`` chooses it from the size of the run (``cli.kernels``) before that.
+``core.kernels`` chooses it from the size of the run before that.
 
 The kernels are written so that both modes run the same arithmetic:
 ``borrowed`` is the identity in Python, ``prange`` is ``range``, and
 ``sqrt`` / ``acos`` return NaN outside their domain (numba's math does; Python's
-raises). Division by zero of the design's numpy scalars gives inf in Python, as
-``error_model="numpy"`` does when compiled; where a kernel keeps numba's default
-(Python's error model) a zero divisor of plain floats raises ZeroDivisionError
-in both. Results can still differ at round-off where numba's code and the
-interpreter round differently (the tests bound it); every dataset records which
-mode made it.
+raises). Both run the same floating-point operations in the same order (numba
+fuses or reorders none without ``fastmath``) and call the same libm, so they
+agree to the bit on the paper's sweeps; the tests bound the difference, and
+every dataset records which mode made it. What differs is a division by zero:
+the design's numpy scalars give inf or NaN (silently: their RuntimeWarnings
+from the kernels are ignored), as ``error_model="numpy"`` does when compiled,
+where numba's default error model raises ZeroDivisionError. The kernels test
+their divisors (det == 0) where a finite design can reach zero, so only a
+singular design (every stiffness zero) fails differently: an exception or a
+non-finite result, each reported as a numerical failure.
 
 This module imports numba only in the compiled mode.
 """
@@ -150,6 +154,9 @@ def _compiled_borrowed():
 
 
 def _python_names() -> dict:
+    import warnings
+
+    warnings.filterwarnings("ignore", category=RuntimeWarning, module=r"core\.model\.")
     return {"sqrt": _nan_outside(math.sqrt), "acos": _nan_outside(math.acos), "prange": range,
             "borrowed": _identity, "get_num_threads": _one_thread}
 

@@ -190,6 +190,8 @@ def transmission_from_stiffness(K, ws, T):
     H, k_act = ws[4], ws[15]
     b0, b1 = k_act[0] * H[0, 0], k_act[0] * H[0, 1]
     det = K[0, 0] * K[1, 1] - K[0, 1] * K[1, 0]
+    if det == 0.0:  # raised as numba's error model does; also when run uncompiled (core.model.jit)
+        raise ZeroDivisionError("division by zero")
     T[0] = (K[1, 1] * b0 - K[0, 1] * b1) / det
     T[1] = (K[0, 0] * b1 - K[1, 0] * b0) / det
 
