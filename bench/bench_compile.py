@@ -134,15 +134,22 @@ def run(commands=None) -> list[Row]:
     return rows
 
 
-def kernel_table() -> str:
-    """Markdown: compile seconds per kernel, per cold command (``docs/performance.md``)."""
+#: The commands whose compilation the per-kernel table shows (between them, every kernel).
+TABLE_COMMANDS = ("finger report", "finger sweep configs/three-phalanx.yaml")
+
+
+def kernel_table(results: dict | None = None) -> str:
+    """Markdown: CPU seconds compiling each kernel, per cold command (``docs/performance.md``);
+    ``results``: label -> ``cold_run`` result (default: run ``TABLE_COMMANDS`` now)."""
+    if results is None:
+        with tempfile.TemporaryDirectory(prefix="bench-compile-") as tmp:
+            results = {label: cold_run(COMMANDS[label][0], Path(tmp), background=False)
+                       for label in TABLE_COMMANDS}
     per_command = {}
-    with tempfile.TemporaryDirectory(prefix="bench-compile-") as tmp:
-        for label in ("finger report", "finger sweep configs/three-phalanx.yaml"):
-            r = cold_run(COMMANDS[label][0], Path(tmp))
-            per_command[label] = {**r["kernels"]}
-            for k, v in r["background_kernels"].items():
-                per_command[label][k] = per_command[label].get(k, 0.0) + v
+    for label, r in results.items():
+        own = collections.Counter(r["kernels"])
+        own.update(r["background_kernels"])
+        per_command[label] = dict(own)
     names = sorted({k for d in per_command.values() for k in d},
                    key=lambda k: -max(d.get(k, 0.0) for d in per_command.values()))
     lines = ["| kernel | " + " | ".join(f"`{c}` [s]" for c in per_command) + " |",
@@ -150,7 +157,8 @@ def kernel_table() -> str:
     for name in names:
         cells = [f"{d[name]:.2f}" if name in d else "-" for d in per_command.values()]
         lines.append(f"| `{name}` | " + " | ".join(cells) + " |")
-    lines.append("| **total** | " + " | ".join(f"**{sum(d.values()):.1f}**" for d in per_command.values()) + " |")
+    lines.append("| **total** | " + " | ".join(f"**{sum(d.values()):.1f}**" for d in per_command.values())
+                 + " |")
     return "\n".join(lines)
 
 
