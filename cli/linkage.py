@@ -13,11 +13,12 @@ from cli.options import format_files, linkage_steps, progress_bar, resolve_outpu
 
 def sweep(config, mechanisms, model, steps, variant, switching, out, overwrite):
     from core.linkage_config import load_linkage_config
-    from core.linkage_study import planned_runs, sweep_study
+    from core.linkage_study import choose_kernels, planned_runs, sweep_study
 
     if variant not in (None, "paper"):
         raise click.UsageError("--variant: a linkage config runs the paper's QSM only")
     folder, overwrite = resolve_output(out, overwrite)
+    choose_kernels(config, mechanisms, model)
     cfg = load_linkage_config(config)
     steps = linkage_steps(steps, cfg)
     exact = switching != "paper"
@@ -30,8 +31,9 @@ def sweep(config, mechanisms, model, steps, variant, switching, out, overwrite):
 
 def check(config, mechanisms):
     from core.linkage_config import load_linkage_config
-    from core.linkage_study import check_lines, format_command
+    from core.linkage_study import check_lines, choose_kernels, format_command
 
+    choose_kernels(config, mechanisms)
     cfg = load_linkage_config(config)
     sw = cfg.sweep
     say(f"{cfg.path}: valid linkage config, {len(cfg.mechanisms)} mechanism(s); sweep "

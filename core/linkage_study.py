@@ -278,6 +278,24 @@ def write_run(session, cfg: LinkageStudyConfig, run: LinkageRun, study: str, mac
     session.add(name, _entry(cfg, study, "mcap", run, frames=info["frames"]))
 
 
+def choose_kernels(path, mechanisms=None, model: str = "ksm") -> str | None:
+    """Fix the kernel mode (``core.kernels.choose``) for a run on the linkage config at
+    ``path``, from the size of its KSM sweep read from the file itself: loading the
+    config closes the linkage's loops with the kernels, so the mode must be fixed
+    before. A QSM run (its steps are in the command's unit) counts as large. None,
+    and nothing fixed, when the file does not say (loading it then reports why)."""
+    from core import kernels
+
+    if model != "ksm":
+        return kernels.compiled_run()
+    try:
+        data = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
+        points, count = int(data["sweep"]["points"]), len(mechanisms or data["mechanisms"])
+    except Exception:  # noqa: BLE001 - any problem is the config loader's to report
+        return None
+    return kernels.choose(points * count * kernels.LINKAGE_WEIGHT, groups=("linkage",))
+
+
 def select_mechanisms(cfg: LinkageStudyConfig, names=None) -> list[str]:
     names = list(names or cfg.mechanisms)
     for n in names:
@@ -308,8 +326,11 @@ def sweep_study(cfg: LinkageStudyConfig, out, *, mechanisms=None, model="ksm", s
     stems = planned_runs(cfg, mechanisms, model, steps, exact)
     files = [f"{s}.{ext}" for s in stems for ext in ("parquet", "mcap")]
     machine = machine_info()
-    study = {"study": "sweep", "model": model, "linkage": True, "config_path": str(cfg.path),
-             "config_sha256": cfg.sha256, "tool_version": tool_version(), "machine": machine}
+    from core import kernels
+
+    study = {"study": "sweep", "model": model, "linkage": True, "kernels": kernels.mode(),
+             "config_path": str(cfg.path), "config_sha256": cfg.sha256, "tool_version": tool_version(),
+             "machine": machine}
     with OutputSession(Path(out), overwrite, study) as session:
         session.claim(files)
         for m in select_mechanisms(cfg, mechanisms):

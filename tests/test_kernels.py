@@ -91,18 +91,21 @@ def _provenance(path: Path) -> dict:
     return json.loads(pq.read_schema(path).metadata[b"finger.provenance"])
 
 
-def test_auto_runs_a_small_sweep_uncompiled_and_says_so(tmp_path):
+@pytest.mark.parametrize("config, mechanisms, dataset", [(PAPER, ["-m", "a"], "ksm_a.parquet"),
+                                                       (THREE, [], "ksm_stick.parquet")],
+                         ids=["paper", "three-phalanx"])
+def test_auto_runs_a_small_sweep_uncompiled_and_says_so(tmp_path, config, mechanisms, dataset):
     env = {**os.environ, jit.ENV: "auto", kernels.BACKGROUND_ENV: "0"}
     code = ("import sys, atexit\n"
             "atexit.register(lambda: print('numba imported:', 'numba' in sys.modules))\n"
             "from cli.main import main\n"
             "sys.argv[0] = 'finger'\n"
             "main()\n")
-    proc = subprocess.run([sys.executable, "-c", code, "-o", str(tmp_path), "sweep", str(PAPER), "-m", "a"],
+    proc = subprocess.run([sys.executable, "-c", code, "-o", str(tmp_path), "sweep", str(config), *mechanisms],
                           cwd=ROOT, env=env, capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
     assert "numba imported: False" in proc.stdout
-    assert _provenance(tmp_path / "ksm_a.parquet")["kernels"] == "python"
+    assert _provenance(tmp_path / dataset)["kernels"] == "python"
     assert json.loads((tmp_path / "manifest.json").read_text())["last_run"]["kernels"] == "python"
 
 
