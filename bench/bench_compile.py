@@ -72,7 +72,7 @@ def _compile_seconds(records) -> tuple[float, dict]:
     return total, dict(own)
 
 
-def cold_run(args, tmp: Path, background: bool = True) -> dict:
+def cold_run(args, tmp: Path, background: bool = True, kernels: str = "auto") -> dict:
     """``finger ARGS`` with empty caches: wall time [s], compile seconds (foreground
     process and its children; the background compile it leaves, separately) and the
     seconds per kernel."""
@@ -82,7 +82,7 @@ def cold_run(args, tmp: Path, background: bool = True) -> dict:
     trace.unlink(missing_ok=True)
     cache.mkdir(parents=True)
     env = {**os.environ, "NUMBA_CACHE_DIR": str(cache), "FINGER_COMPILE_TRACE": str(trace), "PYTHONPATH": os.pathsep.join([str(TRACE), str(ROOT)])}
-    env.pop("FINGER_KERNELS", None)
+    env["FINGER_KERNELS"] = kernels
     env["FINGER_BACKGROUND_COMPILE"] = "1" if background else "0"
     cmd = [sys.executable, "-c", "import sys; from cli.main import main; sys.argv[0] = 'finger'; main()",
            "-q", "-o", str(out), *args]
@@ -138,12 +138,14 @@ def run(commands=None) -> list[Row]:
 TABLE_COMMANDS = ("finger report", "finger sweep configs/three-phalanx.yaml")
 
 
-def kernel_table(results: dict | None = None) -> str:
-    """Markdown: CPU seconds compiling each kernel, per cold command (``docs/performance.md``);
-    ``results``: label -> ``cold_run`` result (default: run ``TABLE_COMMANDS`` now)."""
+def kernel_table(results: dict | None = None, min_seconds: float = 0.5) -> str:
+    """Markdown: CPU seconds compiling each kernel, per cold command run compiled
+    (``docs/performance.md``),
+    kernels under ``min_seconds`` everywhere summed in one row; ``results``: label ->
+    ``cold_run`` result (default: run ``TABLE_COMMANDS`` now)."""
     if results is None:
         with tempfile.TemporaryDirectory(prefix="bench-compile-") as tmp:
-            results = {label: cold_run(COMMANDS[label][0], Path(tmp), background=False)
+            results = {label: cold_run(COMMANDS[label][0], Path(tmp), background=False, kernels="compiled")
                        for label in TABLE_COMMANDS}
     per_command = {}
     for label, r in results.items():
@@ -154,9 +156,14 @@ def kernel_table(results: dict | None = None) -> str:
                    key=lambda k: -max(d.get(k, 0.0) for d in per_command.values()))
     lines = ["| kernel | " + " | ".join(f"`{c}` [s]" for c in per_command) + " |",
              "|---|" + "---:|" * len(per_command)]
+    small = [k for k in names if max(d.get(k, 0.0) for d in per_command.values()) < min_seconds]
     for name in names:
-        cells = [f"{d[name]:.2f}" if name in d else "-" for d in per_command.values()]
-        lines.append(f"| `{name}` | " + " | ".join(cells) + " |")
+        if name not in small:
+            cells = [f"{d[name]:.2f}" if name in d else "-" for d in per_command.values()]
+            lines.append(f"| `{name}` | " + " | ".join(cells) + " |")
+    if small:
+        lines.append(f"| {len(small)} kernels under {min_seconds:g} s each | "
+                     + " | ".join(f"{sum(d.get(k, 0.0) for k in small):.2f}" for d in per_command.values()) + " |")
     lines.append("| **total** | " + " | ".join(f"**{sum(d.values()):.1f}**" for d in per_command.values())
                  + " |")
     return "\n".join(lines)
