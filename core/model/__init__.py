@@ -1,6 +1,6 @@
 """The model of Quennouelle & Gosselin (2011), Sect. 2-3, on SI floats.
 
-Pure computation (numpy, numba): no configuration parsing, units library,
+Pure computation (numpy, numba or plain Python, ``jit``): no configuration parsing, units library,
 file I/O or printing. Modules:
 
 - ``design``    the design vector (geometry, stiffnesses, object) and ``FingerDesign``
@@ -12,6 +12,8 @@ file I/O or printing. Modules:
 - ``qsm``       quasi-static model as the paper runs it (Sect. 3.3.3)
 - ``points``    derived quantities of a sweep row (forces, margins, K_M, T)
 - ``api``       Python entry points that raise ``errors`` instead of status codes
+- ``jit``       the kernels' decorator: numba's compiled code, or the same Python uncompiled
+- ``grid``, ``variant_names``  the QSM grid and the variants' names, without the kernels
 
 Glossary (paper symbol -> code name; units):
 
