@@ -1,6 +1,6 @@
 """``python -m bench``: the project's benchmark table, plus every ``bench/bench_*.py``.
 
-    python -m bench                 # everything (a few minutes: CLI runs, a cold compile)
+    python -m bench                 # everything (several minutes: CLI runs, cold compiles)
     python -m bench --no-cli        # model kernels only
     python -m bench --only core     # this module's rows; --only NAME picks bench_NAME.py
     python -m bench --only cli      # the commands' rows (bench_commands.py)
@@ -293,8 +293,6 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench", description=__doc__.splitlines()[0])
     ap.add_argument("--only", nargs="*", help="'core', 'cli' and/or bench_*.py module names (default: all)")
     ap.add_argument("--no-cli", action="store_true", help="skip the CLI command timings (bench_commands.py)")
-    ap.add_argument("--cold-runs", type=int, default=1,
-                    help="runs of each cold command, empty numba cache (default 1; 0 skips them)")
     args = ap.parse_args(argv)
     only = set(args.only or [])
     t0 = time.perf_counter()
@@ -302,8 +300,6 @@ def main(argv=None) -> int:
     sections = []
     if not only or "core" in only:
         sections.append(("model kernels (bench/__main__.py)", core_rows()))
-    from bench import bench_commands
-    bench_commands.COLD_RUNS = args.cold_runs
     modules = None if not only else {*only - {"core", "cli"}, *({"commands"} if "cli" in only else ())}
     if args.no_cli:
         modules = (modules or {p.stem.removeprefix("bench_") for p in Path(__file__).parent.glob("bench_*.py")}) - {"commands"}

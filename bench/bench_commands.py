@@ -1,10 +1,9 @@
 """The ``finger`` commands as a user runs them: wall time and peak memory of each, in
 a process of its own, and the import time of the modules they load.
 
-One row per command with its target: warm rows (numba's cache filled by an earlier
-run; the median of ``WARM_RUNS``) and cold rows (an empty numba cache,
-``NUMBA_CACHE_DIR`` and ``XDG_CACHE_HOME`` pointing at a fresh folder, the
-installed venv). Peak memory is the largest resident set of the runs
+One row per warm command with its target (numba's cache filled by an earlier run;
+the median of ``WARM_RUNS``); the first runs on an empty numba cache are
+``bench.bench_compile``'s rows. Peak memory is the largest resident set of the runs
 (``/usr/bin/time -f %M``). Import rows: ``python -c "import M"`` minus
 ``python -c pass``, median of ``IMPORT_RUNS`` processes (docs/performance.md).
 """
@@ -23,7 +22,6 @@ from bench import ROOT, Row, run_finger
 
 PAPER = str(ROOT / "configs" / "paper.yaml")
 WARM_RUNS = 3
-COLD_RUNS = 1  # set by ``python -m bench --cold-runs``
 IMPORT_RUNS = 5
 #: Modules timed on import: what the commands load, and what they no longer load.
 IMPORTS = ("numpy", "yaml", "click", "pyarrow.parquet", "mcap.writer", "tqdm", "scipy.linalg",
@@ -65,14 +63,6 @@ def _runs(args_of, n: int, env=None) -> tuple[float, float]:
     return statistics.median(walls), peak
 
 
-def _cold_env(tmp: Path) -> dict:
-    cache = tmp / "cold-cache"
-    env = dict(os.environ)
-    env["NUMBA_CACHE_DIR"] = str(cache / "numba")
-    env["XDG_CACHE_HOME"] = str(cache)
-    return env
-
-
 def command_rows(tmp: Path) -> list[Row]:
     out = lambda name: (lambda k: str(tmp / f"{name}-{k}"))  # noqa: E731
     rows = []
@@ -97,20 +87,6 @@ def command_rows(tmp: Path) -> list[Row]:
     rows.append(Row("`finger sweep configs/paper.yaml -m a --model qsm --step 0.02um` (10^6 steps) [s]",
                     wall, 4.0, None, None))
     rows.append(Row("  its peak memory [MB]", peak, 300.0, None, None))
-    if COLD_RUNS:
-        env = _cold_env(tmp)
-
-        def cold(args):
-            def args_of(k):
-                subprocess.run(["rm", "-rf", str(tmp / "cold-cache")], check=True)
-                return args(k)
-            return _runs(args_of, COLD_RUNS, env=env)
-
-        wall, _ = cold(lambda k: ["-q", "sweep", PAPER, "-m", "a", "-o", out("cold-sweep")(k)])
-        rows.append(Row("first `finger sweep configs/paper.yaml -m a`, empty numba cache, installed venv [s]",
-                        wall, 10.0, None, None))
-        wall, _ = cold(lambda k: ["-q", "report", "-o", out("cold-report")(k)])
-        rows.append(Row("first `finger report`, empty numba cache [s]", wall, 40.0, None, None))
     return rows
 
 
