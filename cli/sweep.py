@@ -27,7 +27,7 @@ class VariantChoice(click.Choice):
 
     @property
     def choices(self):
-        from core.model.api_variants import VARIANTS
+        from core.model.variant_names import VARIANTS
         return VARIANTS
 
     @choices.setter
@@ -35,7 +35,7 @@ class VariantChoice(click.Choice):
         pass
 
     def convert(self, value, param, ctx):
-        from core.model.api_variants import canonical_variant
+        from core.model.variant_names import canonical_variant
         try:
             value = canonical_variant(value)
         except ValueError:
@@ -82,8 +82,7 @@ def command(config, mechanisms, model, steps, variant, switching, out, overwrite
       finger sweep configs/paper.yaml -m a --model qsm --step 0.2mm,20um
       finger sweep configs/paper.yaml -m a --model qsm --step 0.2mm --variant event+corrector
     """
-    from core.config import load_config
-    from core.linkage_config import is_linkage_file
+    from core.config import is_linkage_file, load_config
     from core.studies import planned_sweep_files, sweep_study
 
     steps = [s for group in steps for s in group]

@@ -196,7 +196,8 @@ def diagnose(cfg: LinkageStudyConfig, cl: CompiledLinkage, run: LinkageRun) -> d
     """The design diagnostics of a KSM run: the closing sequence as the order of contact
     events with how each phalanx moved before each, contacts released by a tensile
     force, the smallest compressive force of each contact while established, and the
-    grasp forces at the end of the sweep."""
+    grasp forces at the end of the sweep. Force margins count grid rows only: at a located
+    event the normal force of the contact just made is zero by construction."""
     c = run.columns
     u = c[cfg.command][0]
     state = c["contact_state"][0]
@@ -211,16 +212,22 @@ def diagnose(cfg: LinkageStudyConfig, cl: CompiledLinkage, run: LinkageRun) -> d
                 events.append({"contact": name, "event": kind, cfg.command: float(u[i]),
                                "phalanx_change_rad": moved})
         start = i
-    grasp, margins = {}, {}
+    grasp, margins, where = {}, {}, {}
+    grid = c["is_event"][0] == 0  # at a located event the force of the contact just made is 0
     for k, name in enumerate(cl.names.contacts):
         on = (state >> k & 1).astype(bool)
         f_n = c[f"f_n_{name}"][0]
-        margins[name] = float(np.min(-f_n[on])) if on.any() else None
+        held = on & grid
+        margins[name] = where[name] = None
+        if held.any():
+            i = int(np.flatnonzero(held)[np.argmin(-f_n[held])])
+            margins[name], where[name] = float(-f_n[i]), float(u[i])
         grasp[name] = float(f_n[-1]) if on[-1] else 0.0
     order = [e["contact"] for e in events if e["event"] == "established"]
     return {"closing_order": order, "events": events,
             "released": [e["contact"] for e in events if e["event"] == "released"],
-            "min_compressive_force_N": margins, "grasp_f_n_N": grasp,
+            "min_compressive_force_N": margins, f"min_compressive_force_{cfg.command}": where,
+            "grasp_f_n_N": grasp,
             "rest_gap_m": cl.rest_gap, "coordinates": list(cl.names.coordinates)}
 
 
@@ -233,6 +240,15 @@ def diagnostics_summary(cfg: LinkageStudyConfig, d: dict) -> list[str]:
     else:
         lines.append("no contact over the sweep")
     lines.append("closing order: " + (" -> ".join(d["closing_order"]) or "none"))
+    for e in d["events"]:
+        if e["event"] == "established":
+            moved = ", ".join(f"{b} {math.degrees(v):+.3g} deg" for b, v in e["phalanx_change_rad"].items())
+            lines.append(f"before {e['contact']}: phalanges moved {moved} (since the previous event)")
+    at = d[f"min_compressive_force_{cfg.command}"]
+    margins = ", ".join(f"{k} {v:.4g} N at {format_command(cfg, at[k])}"
+                        for k, v in d["min_compressive_force_N"].items() if v is not None)
+    if margins:
+        lines.append(f"ejection margins (least compressive normal force on the grid while established): {margins}")
     if d["released"]:
         lines.append("released by a tensile normal force (ejection): " + ", ".join(d["released"]))
     grasp = ", ".join(f"{k} {v:.4g} N" for k, v in d["grasp_f_n_N"].items())
@@ -243,8 +259,10 @@ def diagnostics_summary(cfg: LinkageStudyConfig, d: dict) -> list[str]:
 # --- writing -----------------------------------------------------------------
 def _provenance(cfg, study, extra):
     import datetime as dt
+
+    from core import kernels
     return {"tool": "finger", "version": tool_version(), "study": study,
-            "config": {"path": str(cfg.path), "sha256": cfg.sha256},
+            "config": {"path": str(cfg.path), "sha256": cfg.sha256}, "kernels": kernels.mode(),
             "created_utc": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"), **extra}
 
 
@@ -274,6 +292,24 @@ def write_run(session, cfg: LinkageStudyConfig, run: LinkageRun, study: str, mac
     info = write_linkage_mcap(session.stage(name), cfg, cfg.mechanisms[run.mechanism], run,
                               config_yaml=config_yaml, provenance=prov)
     session.add(name, _entry(cfg, study, "mcap", run, frames=info["frames"]))
+
+
+def choose_kernels(path, mechanisms=None, model: str = "ksm") -> str | None:
+    """Fix the kernel mode (``core.kernels.choose``) for a run on the linkage config at
+    ``path``, from the size of its KSM sweep read from the file itself: loading the
+    config closes the linkage's loops with the kernels, so the mode must be fixed
+    before. A QSM run (its steps are in the command's unit) counts as large. None,
+    and nothing fixed, when the file does not say (loading it then reports why)."""
+    from core import kernels
+
+    if model != "ksm":
+        return kernels.compiled_run()
+    try:
+        data = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
+        points, count = int(data["sweep"]["points"]), len(mechanisms or data["mechanisms"])
+    except Exception:  # noqa: BLE001 - any problem is the config loader's to report
+        return None
+    return kernels.choose(points * count * kernels.LINKAGE_WEIGHT, groups=("linkage",))
 
 
 def select_mechanisms(cfg: LinkageStudyConfig, names=None) -> list[str]:
@@ -306,8 +342,11 @@ def sweep_study(cfg: LinkageStudyConfig, out, *, mechanisms=None, model="ksm", s
     stems = planned_runs(cfg, mechanisms, model, steps, exact)
     files = [f"{s}.{ext}" for s in stems for ext in ("parquet", "mcap")]
     machine = machine_info()
-    study = {"study": "sweep", "model": model, "linkage": True, "config_path": str(cfg.path),
-             "config_sha256": cfg.sha256, "tool_version": tool_version(), "machine": machine}
+    from core import kernels
+
+    study = {"study": "sweep", "model": model, "linkage": True, "kernels": kernels.mode(),
+             "config_path": str(cfg.path), "config_sha256": cfg.sha256, "tool_version": tool_version(),
+             "machine": machine}
     with OutputSession(Path(out), overwrite, study) as session:
         session.claim(files)
         for m in select_mechanisms(cfg, mechanisms):

@@ -110,7 +110,6 @@ def default_config_path() -> Path:
 
 def machine_info() -> dict:
     """Where the timings were measured: CPU model, core count, Python and library versions."""
-    import numba
     cpu = platform.processor() or platform.machine()
     try:
         with open("/proc/cpuinfo", encoding="utf-8") as f:
@@ -120,7 +119,16 @@ def machine_info() -> dict:
         pass
     return {"cpu": cpu, "cores": os.cpu_count(), "platform": platform.platform(),
             "python": platform.python_version(), "numpy": np.__version__,
-            "numba": numba.__version__}
+            "numba": _version_of("numba")}
+
+
+def _version_of(package: str) -> str:
+    """An installed package's version, without importing it (numba takes 0.3 s to import)."""
+    module = sys.modules.get(package)
+    if module is not None:
+        return module.__version__
+    from importlib.metadata import version
+    return version(package)
 
 
 def qsm_run_name(mechanism: str, step: float, variant: str = PAPER_VARIANT) -> str:
@@ -132,7 +140,7 @@ def qsm_run_name(mechanism: str, step: float, variant: str = PAPER_VARIANT) -> s
 def canonical_variants(variants) -> list[str]:
     """QSM variant names as registry keys (``core.model.api_variants.VARIANTS``), in the
     order given, each once. StudyInputError for an unknown name."""
-    from core.model.api_variants import canonical_variant
+    from core.model.variant_names import canonical_variant
 
     names = []
     for v in variants:
@@ -421,7 +429,7 @@ def validate(config: StudyConfig, mechanisms) -> None:
 def qsm_points(config: StudyConfig, step: float) -> np.ndarray:
     """The QSM grid [m] of a step over the config's sweep; StudyInputError if unusable
     (from 2 to ``MAX_POINTS`` points)."""
-    from core.model.api import qsm_grid
+    from core.model.grid import qsm_grid
 
     if not (step > 0 and math.isfinite(step)):
         raise StudyInputError(f"QSM step {step!r} m: must be a positive length")
@@ -454,9 +462,10 @@ def _model_call(config: StudyConfig, mechanism: str, model: str, fn, *args, **kw
         raise StudyFailed(str(config.path), mechanism, model, cause) from exc
 
 
-def warm_up(p: np.ndarray, variants=()) -> float:
-    """Compile (or load from numba's cache) every kernel a study uses, the kernels of
-    the QSM ``variants`` too; returns the time [s]."""
+def warm_up(p: np.ndarray, variants=(), qsm: bool = True) -> float:
+    """Compile (or load from numba's cache) every kernel a study uses, the QSM's only
+    if ``qsm`` (a KSM sweep needs none of them), the kernels of the QSM ``variants``
+    too; returns the time [s]."""
     from core.model.api import ksm_sweep, qsm_sweep
     from core.model.api_variants import qsm_variant_sweep
     from core.model.points import stiffness_terms_rows
@@ -464,10 +473,11 @@ def warm_up(p: np.ndarray, variants=()) -> float:
     t0 = time.perf_counter()
     grid = np.array([0.015, 0.0151, 0.0152])
     try:
-        ksm_sweep(p, grid, exact=True)
+        ksm = ksm_sweep(p, grid, exact=True)
         ksm_sweep(p, grid, exact=False)
-        qsm = qsm_sweep(p, grid)
-        stiffness_terms_rows(qsm.rows, p)
+        stiffness_terms_rows(ksm.rows, p)
+        if qsm:
+            qsm_sweep(p, grid)
         for variant in variants:
             if variant != PAPER_VARIANT:
                 qsm_variant_sweep(p, grid, variant)
@@ -483,9 +493,13 @@ def compile_in_children(variants, groups=None) -> None:
     numba keeps the LLVM modules of what a process compiles for as long as it
     runs, and a child gives them back when it exits. No child starts when all are
     cached."""
-    from core.warmup import GROUPS, start_background_compile
+    from core import kernels
+    from core.warmup import GROUPS, start_background_compile, wait_for_detached
 
+    if kernels.mode() != "compiled":
+        return  # the kernels run uncompiled: nothing to compile
     groups = GROUPS if groups is None else tuple(groups)
+    wait_for_detached()  # a compile left running by an earlier run is filling the same cache
     warmup = start_background_compile(list(variants), groups=groups)
     try:
         for group in groups:
@@ -521,19 +535,21 @@ def run_qsm_variants(config: StudyConfig, mechanism: str, step: float,
     algorithm (``core.model.api.qsm_sweep``); any other variant
     ``core.model.api_variants.qsm_variant_sweep``. Each run is timed on its own.
     """
-    from core.model.api import ksm_sweep, qsm_sweep
+    from core.datasets import lazy_sweep
+    from core.model.api import ksm_rows, qsm_rows
     from core.model.api_variants import qsm_variant_sweep
 
     p = config.mechanisms[mechanism].design.as_vector()
     grid = qsm_points(config, step)
-    ref, ref_wall = _model_call(config, mechanism, "ksm-exact reference", ksm_sweep, p, grid,
+    ref, ref_wall = _model_call(config, mechanism, "ksm-exact reference", ksm_rows, p, grid,
                                 exact=True)
-    ref = _kept_reference(ref.grid_only())
+    ref = lazy_sweep("ksm", p, _grid_rows(ref))
     runs = []
     for variant in variants:
         model = f"qsm-{variant}"
         if variant == PAPER_VARIANT:
-            sweep, wall = _model_call(config, mechanism, model, qsm_sweep, p, grid)
+            rows, wall = _model_call(config, mechanism, model, qsm_rows, p, grid)
+            sweep = lazy_sweep("qsm", p, rows)
         else:
             sweep, wall = _model_call(config, mechanism, model, qsm_variant_sweep, p, grid, variant)
         reference = _reference_at_rows(config, mechanism, p, sweep, ref)
@@ -542,45 +558,34 @@ def run_qsm_variants(config: StudyConfig, mechanism: str, step: float,
     return runs
 
 
-# The KSM reference's columns a run uses (its dataset's ksm_* and err_* columns, its
-# iteration count); the other derived columns, which would hold about as much memory
-# again as the run itself, are dropped.
-REFERENCE_COLUMNS_KEPT = ("rho0", "theta_p", "theta_1", "theta_q", "rho", "contact_state", "l_q",
-                          "is_event", "newton_iterations", "residual_norm")
-
-
-def _kept_reference(ref):
-    """``ref`` (a KSM Sweep) with only ``REFERENCE_COLUMNS_KEPT``."""
-    from core.model.api import Sweep
-
-    return Sweep(ref.kind, ref.design, ref.rows, {k: ref.columns[k] for k in REFERENCE_COLUMNS_KEPT})
+def _grid_rows(rows: np.ndarray) -> np.ndarray:
+    """Sweep rows (``ksm.C_*``) without the rows of located contact events."""
+    from core.model import ksm
+    return rows[rows[:, ksm.C_EVENT] == 0.0]
 
 
 def _reference_at_rows(config: StudyConfig, mechanism: str, p: np.ndarray, sweep, grid_ref):
     """The exact KSM at every row of a QSM run: ``grid_ref`` (the KSM on the grid, grid
     rows only) at the grid rows, and at each event row (a variant with "event" writes
     the rho0 where it switched a contact) the exact KSM at that rho0, from the grid's
-    first point. The grid rows are ``grid_ref``'s own, so they equal a paper run's."""
+    first point. The grid rows are ``grid_ref``'s own, so they equal a paper run's.
+    Its derived columns are computed on use, row by row (``core.datasets.lazy_sweep``)."""
+    from core.datasets import lazy_sweep
     from core.model import ksm
-    from core.model.api import Sweep, ksm_sweep
+    from core.model.api import ksm_rows
 
     events = sweep.rows[:, ksm.C_EVENT] == 1.0
     if not events.any():
         return grid_ref
     at = np.concatenate([grid_ref.rows[:1, ksm.C_RHO0], sweep.rows[events, ksm.C_RHO0]])
-    extra, _ = _model_call(config, mechanism, "ksm-exact reference", ksm_sweep, p, at, exact=True)
-    extra = extra.grid_only()
-    if len(extra) != at.size or not np.array_equal(extra["rho0"], at):
+    extra, _ = _model_call(config, mechanism, "ksm-exact reference", ksm_rows, p, at, exact=True)
+    extra = _grid_rows(extra)
+    if len(extra) != at.size or not np.array_equal(extra[:, ksm.C_RHO0], at):
         raise StudyFailed(str(config.path), mechanism, "ksm-exact reference",
                           ModelError("the KSM reference missed a QSM event row"))
     rows = np.empty((len(sweep), grid_ref.rows.shape[1]))
-    rows[~events], rows[events] = grid_ref.rows, extra.rows[1:]
-    columns = {}
-    for name, values in grid_ref.columns.items():
-        merged = np.empty(len(sweep), dtype=np.asarray(values).dtype)
-        merged[~events], merged[events] = values, extra[name][1:]
-        columns[name] = merged
-    return Sweep("ksm", p, rows, columns)
+    rows[~events], rows[events] = grid_ref.rows, extra[1:]
+    return lazy_sweep("ksm", p, rows)
 
 
 def run_sweep(config: StudyConfig, mechanisms=None, model: str = "ksm", steps=None,
@@ -609,7 +614,7 @@ def iter_sweep(config: StudyConfig, mechanisms=None, model: str = "ksm", steps=N
 
 def _runs_of_sweep(config, names, model, steps, exact, progress, variant):
     for name in names:
-        warm_up(config.mechanisms[name].design.as_vector(), [variant] if variant else [])
+        warm_up(config.mechanisms[name].design.as_vector(), [variant] if variant else [], qsm=model == "qsm")
         for step in ([None] if model == "ksm" else steps):
             run = run_ksm(config, name, exact=exact) if model == "ksm" else run_qsm(config, name, step, variant)
             _tick(progress, run.name)
@@ -625,6 +630,33 @@ def sweep_variant(config: StudyConfig, model: str, variant: str | None) -> str |
             raise StudyInputError("a QSM variant applies to the QSM only (--model qsm)")
         return None
     return canonical_variants([variant if variant is not None else config.qsm_variant])[0]
+
+
+def choose_kernels(config: StudyConfig, mechanisms=None, model: str = "ksm", steps=None,
+                   variants: int = 1) -> str:
+    """Fix the kernel mode (``core.kernels.choose``) for a run from its size
+    (``run_work``), before any kernel is imported. Returns the mode."""
+    from core import kernels
+
+    return kernels.choose(run_work(config, mechanisms, model, steps, variants))
+
+
+def run_work(config: StudyConfig, mechanisms=None, model: str = "ksm", steps=None,
+             variants: int = 1) -> int:
+    """The size of a run of ``model`` on ``mechanisms`` in ``core.kernels`` work units:
+    the KSM's points, or each QSM step's points,
+    each with its exact KSM reference, for each of ``variants``."""
+    from core.model.grid import qsm_steps
+
+    names = select_mechanisms(config, mechanisms)
+    sw = config.sweep
+    if model == "qsm":
+        points = sum(abs(qsm_steps(sw.rho0_start, sw.rho0_stop, s)) + 1
+                     for s in (steps or config.qsm_steps) if s > 0 and math.isfinite(s))
+        work = 2 * points * variants
+    else:
+        work = sw.points
+    return work * len(names)
 
 
 def _plan_sweep(config, mechanisms, model, steps, check_reach=True):
@@ -691,8 +723,7 @@ def _variant_study(config: StudyConfig, name: str, steps, study: ErrorStudy) -> 
 def _plan_error_study(config, mechanism, steps, check_reach=True):
     """The mechanism name and QSM steps of an error study, checked."""
     if mechanism is None:
-        mechanism = (DEFAULT_ERROR_MECHANISM if DEFAULT_ERROR_MECHANISM in config.mechanisms
-                     else next(iter(config.mechanisms)))
+        mechanism = _default_error_mechanism(config)
     name = select_mechanisms(config, [mechanism])[0]
     if check_reach:
         validate(config, [name])
@@ -700,6 +731,11 @@ def _plan_error_study(config, mechanism, steps, check_reach=True):
     for step in steps:
         qsm_points(config, step)
     return name, steps
+
+
+def _default_error_mechanism(config: StudyConfig) -> str:
+    return (DEFAULT_ERROR_MECHANISM if DEFAULT_ERROR_MECHANISM in config.mechanisms
+            else next(iter(config.mechanisms)))
 
 
 def _tick(progress: Progress | None, label: str) -> None:
@@ -784,9 +820,11 @@ def _now() -> str:
 
 
 def _provenance(config: StudyConfig, study: str, extra: dict) -> dict:
+    from core import kernels
+
     return {"tool": "finger", "version": tool_version(), "study": study,
             "config": {"path": str(config.path), "sha256": config.sha256},
-            "created_utc": _now(), **extra}
+            "kernels": kernels.mode(), "created_utc": _now(), **extra}
 
 
 def _entry(config: StudyConfig, study: str, fmt: str, run: RunResult | None, **extra) -> dict:
@@ -806,7 +844,7 @@ def _entry(config: StudyConfig, study: str, fmt: str, run: RunResult | None, **e
 def write_run(session, config: StudyConfig, run: RunResult, study: str,
               machine: dict | None = None) -> None:
     """Stage the Parquet table and MCAP recording of one run in ``session``."""
-    from core.datasets import write_mcap, write_parquet
+    from core.datasets import mcap_frames, run_column_chunks, write_mcap, write_parquet_chunks
 
     config_yaml = yaml.safe_dump(config.resolved, sort_keys=False)
     mech = config.mechanisms[run.mechanism]
@@ -819,12 +857,12 @@ def write_run(session, config: StudyConfig, run: RunResult, study: str,
     diagnostics = run.diagnostics.as_dict() if run.diagnostics is not None else None
     t0 = time.perf_counter()
     name = f"{run.name}.parquet"
-    write_parquet(session.stage(name), run.columns, config_yaml=config_yaml, provenance=prov,
-                  diagnostics=diagnostics)
+    write_parquet_chunks(session.stage(name), run_column_chunks(run.sweep, run.reference),
+                         config_yaml=config_yaml, provenance=prov, diagnostics=diagnostics)
     session.add(name, _entry(config, study, "parquet", run, write_s=time.perf_counter() - t0))
     t0 = time.perf_counter()
     name = f"{run.name}.mcap"
-    info = write_mcap(session.stage(name), run.columns, run.sweep.rows, mech.design.as_vector(),
+    info = write_mcap(session.stage(name), mcap_frames(run.sweep, run.reference), mech.design.as_vector(),
                       config_yaml=config_yaml, config_text=config.text,
                       config_name=config.path.name, provenance=prov,
                       distal_length=mech.drawing.n, tool=f"finger {tool_version()}",
@@ -849,10 +887,12 @@ def sweep_study(config: StudyConfig, out: str | os.PathLike, *, mechanisms=None,
     """
     from core.output import OutputSession
 
+    kernel_mode = choose_kernels(config, mechanisms, model, steps)
     files = planned_sweep_files(config, mechanisms, model, steps, exact, variant)
     t0 = time.perf_counter()
     machine = machine_info()
     study = {"study": "sweep", "model": model, "switching": "exact" if exact else "paper",
+             "kernels": kernel_mode,
              "config_path": str(config.path), "config_sha256": config.sha256,
              "tool_version": tool_version(), "created_utc": _now(), "machine": machine}
     if model == "qsm":
@@ -887,10 +927,13 @@ def error_study(config: StudyConfig, out: str | os.PathLike, *, mechanism: str |
     times."""
     from core.output import OutputSession
 
+    kernel_mode = choose_kernels(
+        config, [mechanism or _default_error_mechanism(config)], "qsm", steps,
+        len(variants or [PAPER_VARIANT]) * (1 + VARIANT_TIMING_REPEATS * (variants is not None)))
     files = planned_error_files(config, mechanism, steps, variants, variant_runs)
     t0 = time.perf_counter()
     machine = machine_info()
-    study = {"study": "error-study", "config_path": str(config.path),
+    study = {"study": "error-study", "kernels": kernel_mode, "config_path": str(config.path),
              "config_sha256": config.sha256, "tool_version": tool_version(),
              "created_utc": _now(), "machine": machine}
     with OutputSession(Path(out), overwrite, study) as session:
@@ -992,7 +1035,7 @@ def check_mechanism(config: StudyConfig, name: str) -> MechanismCheck:
     lo, hi = four_bar_workspace(p)
     problems: list[Exception] = list(reach_problems(config, name))
     th_pc = float(p[I_THPC])
-    visited, events = None, []
+    visited, events, run = None, [], None
     if not problems:
         try:
             run = run_ksm(config, name, exact=True)
@@ -1007,9 +1050,12 @@ def check_mechanism(config: StudyConfig, name: str) -> MechanismCheck:
         th_pc=th_pc, th_qc=float(second_contact_angle(th_pc, p)), l_p=float(p[I_LP]),
         l_q=float(second_contact_distance(th_pc, p)), m=float(p[I_M]),
         sweep_th_1=visited, events_rho0=events, problems=problems,
-        diagnostics=diagnose_design(p, config.sweep.rho0_grid()))
+        # The trial sweep's own diagnostics (the same sweep); diagnose_design says where
+        # and why a sweep that could not run fails.
+        diagnostics=run.diagnostics if run is not None else diagnose_design(p, config.sweep.rho0_grid()))
 
 
 def check_config(config: StudyConfig, mechanisms=None) -> list[MechanismCheck]:
     """``check_mechanism`` for each mechanism (all by default)."""
+    choose_kernels(config, mechanisms)
     return [check_mechanism(config, n) for n in select_mechanisms(config, mechanisms)]

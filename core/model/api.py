@@ -14,6 +14,7 @@ import numpy as np
 from . import ksm, points, qsm
 from .design import I_TH10, I_THP0, FingerDesign
 from .errors import EquilibriumNotFound, WorkspaceExit
+from .grid import qsm_grid  # noqa: F401  (re-exported)
 from .mechanism import NO_CONTACT, fill_kinematics, fill_springs, four_bar_workspace, new_workspace
 
 # Sweep row columns (ksm.C_*), named as in the datasets.
@@ -105,16 +106,8 @@ def ksm_sweep(design, rho0s, *, exact: bool = True, psi_start=None) -> Sweep:
     return Sweep("ksm", p, ksm_rows(p, rho0s, exact=exact, psi_start=psi_start))
 
 
-def qsm_grid(rho0_start: float, rho0_stop: float, step: float) -> np.ndarray:
-    """rho0 grid of a QSM run [m]: round((stop - start)/step) steps of ``step``."""
-    n = int(round((rho0_stop - rho0_start) / step))
-    if n < 1:
-        raise ValueError(f"QSM step {step} m does not fit in [{rho0_start}, {rho0_stop}] m")
-    return rho0_start + step * np.arange(n + 1)
-
-
-def qsm_sweep(design, rho0s, *, start: Sweep | None = None) -> Sweep:
-    """The paper's QSM (Sect. 3.3.3) along ``rho0s`` [m], from the KSM solution at rho0s[0]."""
+def qsm_rows(design, rho0s, *, start: Sweep | None = None) -> np.ndarray:
+    """The rows (``ksm.C_*`` layout) of ``qsm_sweep``, without its derived columns."""
     p = design_vector(design)
     rho0s = np.ascontiguousarray(rho0s, dtype=np.float64)
     if start is None:
@@ -125,7 +118,13 @@ def qsm_sweep(design, rho0s, *, start: Sweep | None = None) -> Sweep:
                              int(row[ksm.C_STATE]), float(row[ksm.C_LQ]), out)
     if status != ksm.OK:
         _raise_for(status, rho0s[k], p)
-    return Sweep("qsm", p, out[:n].copy())
+    return out
+
+
+def qsm_sweep(design, rho0s, *, start: Sweep | None = None) -> Sweep:
+    """The paper's QSM (Sect. 3.3.3) along ``rho0s`` [m], from the KSM solution at rho0s[0]."""
+    p = design_vector(design)
+    return Sweep("qsm", p, qsm_rows(p, rho0s, start=start))
 
 
 def solve_equilibrium(design, rho0: float, guess, state: int = NO_CONTACT, l_q: float = 0.0):

@@ -24,7 +24,9 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
+
+from .. import jit
+from ..jit import njit
 
 # Actuator kinds (``Linkage.act_kind``).
 PRISMATIC, ROTARY, TORQUE = 0, 1, 2
@@ -193,19 +195,17 @@ def _references():
     through ``lk = views(lr)`` (LLVM loads only the fields it uses). ``as_ref`` of a
     ref is the ref itself and ``views`` of a NamedTuple its views, so a kernel takes
     either, from Python or from another kernel. The views are unreferenced (as
-    ``core.model.statics.borrowed``'s), so the same rule holds: a ref and its views
+    ``core.model.jit.borrowed``'s), so the same rule holds: a ref and its views
     live as long as the function that made the ref; never return or store one.
-    As plain Python (NUMBA_DISABLE_JIT) both are the identity.
+    In the python mode of ``core.model.jit`` both are the identity.
     """
-    from numba import config
-
-    if config.DISABLE_JIT:
+    if jit.mode() == jit.PYTHON:
         return _identity, _identity
     from numba import types
     from numba.core import cgutils
     from numba.extending import intrinsic
 
-    from core.model.statics import _unreferenced_view
+    from ..jit import _unreferenced_view
 
     def _arrays(ty):
         return isinstance(ty, types.BaseTuple) and all(isinstance(t, types.Array) for t in ty)

@@ -14,8 +14,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
+from ..jit import njit
 from .arrays import PRISMATIC, ROTARY, as_ref, flag, new_work, views
 from .kinematics import configure
 from .ksm import R_Q, R_STATE, R_U

@@ -9,8 +9,8 @@ turned tensile). Rows use ``ksm.R_*``. Units: u as the actuator's, angles [rad].
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
+from ..jit import njit
 from .arrays import as_ref, flag, views
 from .kinematics import configure
 from .ksm import (OK, OUT_OF_WORKSPACE, NOT_CONVERGED, _foot_on_segment, _write_row,
