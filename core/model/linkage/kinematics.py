@@ -23,7 +23,8 @@ import math
 
 from ..jit import njit
 
-from .arrays import V_DPSI, as_ref, views
+from .arrays import V_DPSI
+from .refs import as_ref, views
 
 CLOSURE_TOL = 1e-13  # |Phi|_inf relative to the linkage's length scale
 MAX_CLOSURE = 40

@@ -34,7 +34,8 @@ import math
 import numpy as np
 
 from ..jit import njit
-from .arrays import STICK, V_CUR, V_GUESS, V_STEP, V_T, V_TRIAL, as_ref, flag, views
+from .arrays import STICK, V_CUR, V_GUESS, V_STEP, V_T, V_TRIAL
+from .refs import as_ref, flag, views
 from .kinematics import configure, solve_in_place, world_point
 from .statics import contact_axes, line_depth, release_value, statics_into, transmission_into
 

@@ -16,7 +16,8 @@ import math
 import numpy as np
 
 from ..jit import njit
-from .arrays import PRISMATIC, ROTARY, as_ref, flag, new_work, views
+from .arrays import PRISMATIC, ROTARY, new_work
+from .refs import as_ref, flag, views
 from .kinematics import configure
 from .ksm import R_Q, R_STATE, R_U
 from .statics import (contact_force, contact_point, joint_angle, line_depth, spring_length,

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..jit import njit
-from .arrays import as_ref, flag, views
+from .refs import as_ref, flag, views
 from .kinematics import configure
 from .ksm import (OK, OUT_OF_WORKSPACE, NOT_CONVERGED, _foot_on_segment, _write_row,
                   event_values_into, switch_contact)

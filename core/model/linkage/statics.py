@@ -28,8 +28,8 @@ import math
 
 from ..jit import njit
 
-from .arrays import (FRICTIONLESS, PRISMATIC, ROTARY, TORQUE, V_RHS, V_TERM_A, V_TERM_B, V_TERM_C,
-                     as_ref, views)
+from .arrays import FRICTIONLESS, PRISMATIC, ROTARY, TORQUE, V_RHS, V_TERM_A, V_TERM_B, V_TERM_C
+from .refs import as_ref, views
 from .kinematics import point_curvature, point_rate, solve_in_place, world_point
 
 
