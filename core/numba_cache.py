@@ -39,10 +39,11 @@ def writable(folder: Path) -> bool:
 
 
 def sources_digest(model: Path = MODEL) -> str:
-    """A short hash of the model's source files (names and bytes)."""
+    """A short hash of the model's source files, its subpackages' too (paths and bytes):
+    numba checks only the file of each kernel, not those of the kernels it calls."""
     digest = hashlib.sha256()
-    for source in sorted(model.glob("*.py")):
-        digest.update(source.name.encode())
+    for source in sorted(model.rglob("*.py")):
+        digest.update(source.relative_to(model).as_posix().encode())
         digest.update(source.read_bytes())
     return digest.hexdigest()[:16]
 

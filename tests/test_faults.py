@@ -477,3 +477,17 @@ def test_case23_an_empty_output_folder_is_refused(base, tmp_path, monkeypatch, w
     result = finger(*args)
     assert result.exit_code == 2 and "the output folder is empty" in one_line(result)
     assert not list(tmp_path.iterdir())
+
+
+def test_cache_folder_follows_every_model_source(tmp_path):
+    """The numba cache folder is keyed by every source of core/model, its linkage
+    subpackage included: an edit there must not reuse kernels compiled against the old."""
+    from core.numba_cache import MODEL, sources_digest
+
+    (tmp_path / "linkage").mkdir()
+    (tmp_path / "ksm.py").write_text("x = 1\n")
+    (tmp_path / "linkage" / "arrays.py").write_text("y = 1\n")
+    before = sources_digest(tmp_path)
+    (tmp_path / "linkage" / "arrays.py").write_text("y = 2\n")
+    assert sources_digest(tmp_path) != before
+    assert (MODEL / "linkage" / "arrays.py").is_file()  # the real layout has that subpackage
