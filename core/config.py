@@ -408,9 +408,18 @@ def is_linkage_file(path) -> bool:
     """
     try:
         file = str(path)
-        return is_linkage_document(_parse_yaml(_decode(_read_bytes(file), file), file))
+        text = _decode(_read_bytes(file), file)
+        data = _parse_yaml(text, file)
     except ConfigError:
         return False
+    _PARSED.clear()
+    _PARSED[(file, text)] = data  # the loader that follows takes it instead of parsing again
+    return is_linkage_document(data)
+
+
+#: The document ``is_linkage_file`` parsed, handed to the next ``_parse_yaml`` of the same
+#: file and text (once: loaders may change the document they read).
+_PARSED: dict = {}
 
 
 def _read_bytes(file: str) -> bytes:
@@ -495,6 +504,9 @@ def _path_part(index: Any) -> str:
 
 def _parse_yaml(text: str, file: str) -> Any:
     """The YAML document in ``text``; syntax errors are reported with their line."""
+    handed = _PARSED.pop((file, text), None)
+    if handed is not None:
+        return handed
     try:
         return yaml.load(text, Loader=_ConfigLoader)
     except _YamlRefused as exc:

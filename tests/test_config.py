@@ -310,3 +310,22 @@ def test_parse_quantity_errors(text, dimension, default, fragment):
         parse_quantity(text, dimension, default)
     assert info.value.value == text
     assert isinstance(info.value, ValueError)
+
+
+def test_is_linkage_file_hands_its_document_to_the_loader_once(tmp_path):
+    """``is_linkage_file`` then ``load_config`` (what every command does) parses the YAML
+    once, and gives the config ``load_config`` alone gives; the document is handed over
+    once only, and never for a file whose text changed in between."""
+    from core import config as config_module
+
+    path = tmp_path / "paper.yaml"
+    path.write_text((Path(__file__).resolve().parents[1] / "configs" / "paper.yaml").read_text(encoding="utf-8"),
+                    encoding="utf-8")
+    alone = config_module.load_config(path)
+    assert config_module.is_linkage_file(path) is False
+    assert len(config_module._PARSED) == 1
+    assert config_module.load_config(path).resolved == alone.resolved
+    assert config_module._PARSED == {}
+    config_module.is_linkage_file(path)
+    path.write_text(path.read_text(encoding="utf-8").replace("points: 201", "points: 11"), encoding="utf-8")
+    assert config_module.load_config(path).sweep.points == 11
