@@ -67,6 +67,7 @@ def mjcf(config, mechanism, command_text, output, overwrite, load):
     from core.linkage_config import COMMANDS
     from core.paper_linkage import load_any_linkage
     from core.mjcf import export_mjcf
+    from core.output import atomic_write_bytes
     from core.studies import StudyInputError
 
     cfg = load_any_linkage(config)
@@ -85,9 +86,10 @@ def mjcf(config, mechanism, command_text, output, overwrite, load):
     if output.exists() and not (overwrite or settings().overwrite):
         raise StudyInputError(f"{output} exists (use --overwrite to replace it)")
     output.parent.mkdir(parents=True, exist_ok=True)
-    output.write_text(export_mjcf(compiled, u), encoding="utf-8")
+    atomic_write_bytes(output, export_mjcf(compiled, u).encode("utf-8"))
+    hinges, loops = compiled.linkage.tj_parent.shape[0], compiled.linkage.cut_a.shape[0]
     say(f"wrote {output}: mechanism {name!r} of {config} as MJCF "
-        f"({compiled.linkage.tj_parent.shape[0]} hinges, {compiled.linkage.cut_a.shape[0]} loops)")
+        f"({hinges} hinge{'s' * (hinges != 1)}, {loops} loop{'s' * (loops != 1)})")
     if mujoco is not None:
         model = mujoco.MjModel.from_xml_path(str(output))
         say(f"loaded with MuJoCo {mujoco.__version__}: nq {model.nq}, {model.neq} equality "
