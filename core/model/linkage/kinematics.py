@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 
-from ..jit import njit
+from core.model.jit import njit
 
 from .arrays import V_DPSI
 from .refs import as_ref, views

@@ -33,7 +33,7 @@ import math
 
 import numpy as np
 
-from ..jit import njit
+from core.model.jit import njit
 from .arrays import STICK, V_CUR, V_GUESS, V_STEP, V_T, V_TRIAL
 from .refs import as_ref, flag, views
 from .kinematics import configure, solve_in_place, world_point

@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from ..jit import njit
+from core.model.jit import njit
 from .arrays import PRISMATIC, ROTARY, new_work
 from .refs import as_ref, flag, views
 from .kinematics import configure

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..jit import njit
+from core.model.jit import njit
 from .refs import as_ref, flag, views
 from .kinematics import configure
 from .ksm import (OK, OUT_OF_WORKSPACE, NOT_CONVERGED, _foot_on_segment, _write_row,

@@ -5,8 +5,8 @@ imports before ``core.kernels`` has chosen the kernels' mode).
 """
 from __future__ import annotations
 
-from .. import jit
-from ..jit import njit
+from core.model import jit
+from core.model.jit import njit
 
 
 def _identity(x):
@@ -44,7 +44,7 @@ def _references():
     from numba.core import cgutils
     from numba.extending import intrinsic
 
-    from ..jit import _unreferenced_view
+    from core.model.jit import _unreferenced_view
 
     def _arrays(ty):
         return isinstance(ty, types.BaseTuple) and all(isinstance(t, types.Array) for t in ty)

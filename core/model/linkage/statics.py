@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import math
 
-from ..jit import njit
+from core.model.jit import njit
 
 from .arrays import FRICTIONLESS, PRISMATIC, ROTARY, TORQUE, V_RHS, V_TERM_A, V_TERM_B, V_TERM_C
 from .refs import as_ref, views
