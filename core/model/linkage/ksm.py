@@ -76,25 +76,21 @@ def _restore(wk, slot):
 
 
 @njit(cache=True)
+def statics_at(lk, wk, psi, u, mode, stiffness):
+    """Configure at psi and fill S, and K_M when ``stiffness`` (otherwise K_M is left as
+    it was); returns (ok, |S|_inf [N*m])."""
+    lr, wr = as_ref(lk), as_ref(wk)  # passed on to the kernels called below
+    lk, wk = views(lr), views(wr)
+    if not configure(lr, wr, psi, mode, stiffness):
+        return False, math.inf
+    statics_into(lr, wr, u, stiffness)
+    return True, _max_abs(wk.S)
+
+
+@njit(cache=True, inline='always')
 def evaluate(lk, wk, psi, u, mode):
-    """Configure at psi and fill S, K_M; returns (ok, |S|_inf [N*m])."""
-    lr, wr = as_ref(lk), as_ref(wk)  # passed on to the kernels called below
-    lk, wk = views(lr), views(wr)
-    if not configure(lr, wr, psi, mode, flag(True)):
-        return False, math.inf
-    statics_into(lr, wr, u, flag(True))
-    return True, _max_abs(wk.S)
-
-
-@njit(cache=True)
-def residual_at(lk, wk, psi, u, mode):
-    """Configure at psi and fill S only (K_M is left as it was); returns (ok, |S|_inf)."""
-    lr, wr = as_ref(lk), as_ref(wk)  # passed on to the kernels called below
-    lk, wk = views(lr), views(wr)
-    if not configure(lr, wr, psi, mode, flag(False)):
-        return False, math.inf
-    statics_into(lr, wr, u, flag(False))
-    return True, _max_abs(wk.S)
+    """``statics_at`` with K_M: configure at psi and fill S, K_M; returns (ok, |S|_inf [N*m])."""
+    return statics_at(lk, wk, psi, u, mode, flag(True))
 
 
 @njit(cache=True, inline='always')
@@ -145,10 +141,8 @@ def newton(lk, wk, psi, u, mode):
         for _ in range(40):
             for i in range(n):
                 trial[i] = psi[i] + step * d[i]
-            if converged:
-                ok, new_norm = residual_at(lr, wr, trial, u, mode)
-            else:
-                ok, new_norm = evaluate(lr, wr, trial, u, mode)
+            # the polishing step (converged) needs S only: K_M is the predictor's, kept
+            ok, new_norm = statics_at(lr, wr, trial, u, mode, flag(not converged))
             if ok and (new_norm < norm or new_norm <= tol):
                 accepted = True
                 break
