@@ -118,3 +118,17 @@ def machine() -> dict:
     if hasattr(os, "getloadavg"):
         info["load average (1, 5, 15 min)"] = " ".join(f"{x:.2f}" for x in os.getloadavg())
     return info
+
+
+def closed_form_qsm(p, grid):
+    """The closed-form QSM of design ``p`` along ``grid`` [m] from its KSM solution at
+    grid[0], ready to time: (kernel, (psi, state, l_q)). ``kernel()`` runs ``qsm.sweep``
+    into one preallocated table, so a timing measures the compiled sweep alone."""
+    import numpy as np
+
+    from core.model import api, ksm, qsm
+
+    start = api.ksm_sweep(p, grid[:1]).rows[-1]
+    psi, state, l_q = start[[ksm.C_THP, ksm.C_TH1]].copy(), int(start[ksm.C_STATE]), float(start[ksm.C_LQ])
+    out = np.zeros((grid.size, ksm.N_ROW))
+    return (lambda: qsm.sweep(grid, p, psi, state, l_q, out)), (psi, state, l_q)

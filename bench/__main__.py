@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench import Row, machine, seconds_per_call
+from bench import Row, closed_form_qsm, machine, seconds_per_call
 
 ROOT = Path(__file__).resolve().parents[1]
 GRID = (15e-3, 35e-3)  # the paper's rho0 sweep [m] (reading R11, docs/reading.md)
@@ -41,10 +41,7 @@ def _qsm_rows(p) -> list[Row]:
 
     rows = []
     grid = api.qsm_grid(*GRID, 0.2e-6)  # 10^5 steps
-    start = api.ksm_sweep(p, grid[:1]).rows[-1]
-    psi, state, l_q = start[[ksm.C_THP, ksm.C_TH1]].copy(), int(start[ksm.C_STATE]), float(start[ksm.C_LQ])
-    out = np.zeros((grid.size, ksm.N_ROW))
-    kernel = lambda: qsm.sweep(grid, p, psi, state, l_q, out)  # noqa: E731
+    kernel, (psi, state, l_q) = closed_form_qsm(p, grid)
     kernel()
     per_step = seconds_per_call(kernel, rounds=5, min_seconds=0.0) / (grid.size - 1)
     # Plain Python on the 20 um grid (10^3 steps through all three contact states).

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench import Row, seconds_per_call
+from bench import Row, closed_form_qsm, seconds_per_call
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
@@ -59,7 +59,7 @@ def _ksm_rows(paper, three) -> list[Row]:
 
 
 def _qsm_rows(paper) -> list[Row]:
-    from core.model import api, ksm, qsm
+    from core.model import api
     from core.model.design import paper_design
     from core.model.linkage import api as lapi
     from core.model.linkage import ksm as lksm
@@ -67,10 +67,7 @@ def _qsm_rows(paper) -> list[Row]:
 
     p = paper_design("a").as_vector()
     grid = api.qsm_grid(0.015, 0.035, 0.2e-6)  # 10^5 steps
-    start = api.ksm_sweep(p, grid[:1]).rows[-1]
-    psi, state, l_q = start[[ksm.C_THP, ksm.C_TH1]].copy(), int(start[ksm.C_STATE]), float(start[ksm.C_LQ])
-    out = np.zeros((grid.size, ksm.N_ROW))
-    closed = lambda: qsm.sweep(grid, p, psi, state, l_q, out)  # noqa: E731
+    closed, _ = closed_form_qsm(p, grid)
     closed()
     t_closed = seconds_per_call(closed, rounds=3, min_seconds=0.0) / (grid.size - 1)
     cl = paper.mechanisms["a"]
