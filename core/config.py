@@ -407,17 +407,27 @@ def is_linkage_file(path) -> bool:
     Unreadable or malformed files answer False: the paper-config loader then reports them.
     """
     try:
-        file = str(path)
-        text = _decode(_read_bytes(file), file)
-        data = _parse_yaml(text, file)
+        return is_linkage_document(config_document(path))
     except ConfigError:
         return False
-    _PARSED.clear()
-    _PARSED[(file, text)] = data  # the loader that follows takes it instead of parsing again
-    return is_linkage_document(data)
 
 
-#: The document ``is_linkage_file`` parsed, handed to the next ``_parse_yaml`` of the same
+def config_document(path) -> Any:
+    """The YAML document of the config file at ``path``, read with the loaders' limits
+    (size, aliases, depth), for a look before loading. It is kept for the loader that
+    follows, which takes it instead of parsing the file again: do not change it.
+    Raises ConfigError."""
+    file = str(path)
+    text = _decode(_read_bytes(file), file)
+    key = (file, text)
+    if key not in _PARSED:
+        data = _parse_yaml(text, file)
+        _PARSED.clear()
+        _PARSED[key] = data
+    return _PARSED[key]
+
+
+#: The document ``config_document`` parsed, handed to the next ``_parse_yaml`` of the same
 #: file and text (once: loaders may change the document they read).
 _PARSED: dict = {}
 

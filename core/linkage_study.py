@@ -301,11 +301,12 @@ def choose_kernels(path, mechanisms=None, model: str = "ksm") -> str | None:
     before. A QSM run (its steps are in the command's unit) counts as large. None,
     and nothing fixed, when the file does not say (loading it then reports why)."""
     from core import kernels
+    from core.config import config_document
 
     if model != "ksm":
         return kernels.compiled_run()
     try:
-        data = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
+        data = config_document(path)
         points, count = int(data["sweep"]["points"]), len(mechanisms or data["mechanisms"])
     except Exception:  # noqa: BLE001 - any problem is the config loader's to report
         return None
