@@ -314,11 +314,16 @@ def write_parquet_chunks(path: str | Path, chunks, *, config_yaml: str, provenan
                          diagnostics: dict | None = None) -> int:
     """``write_parquet`` of a table given as consecutive parts (dicts of the same columns),
     one row group each, so that only one part is in memory at a time; returns the row count."""
+    return write_tables(path, (arrow_table(columns, config_yaml=config_yaml, provenance=provenance,
+                                           diagnostics=diagnostics) for columns in chunks))
+
+
+def write_tables(path: str | Path, tables) -> int:
+    """Write Arrow ``tables`` (the same schema, consecutive parts of one table) as one
+    Parquet file at ``path``, a row group each, zstd; returns the row count."""
     writer, rows = None, 0
     try:
-        for columns in chunks:
-            table = arrow_table(columns, config_yaml=config_yaml, provenance=provenance,
-                                diagnostics=diagnostics)
+        for table in tables:
             if writer is None:
                 # Plain encoding: a float column of distinct values would try a dictionary
                 # in every row group before falling back, which costs more than the write.

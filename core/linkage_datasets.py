@@ -19,11 +19,10 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.parquet as pq
 
 from core.datasets import (
     FRAME_ID, TOPIC_SCENE, TOPIC_STATE, described_table, frame_rows, log_period_ns,
-    scene_update_schema,
+    scene_update_schema, write_tables,
 )
 
 _BODY, _PHALANX, _JOINT = (0.4, 0.4, 0.45, 1.0), (0.2, 0.35, 0.7, 1.0), (0.1, 0.1, 0.1, 1.0)
@@ -40,10 +39,8 @@ def write_linkage_parquet(path, columns: dict, *, config_yaml: str, provenance: 
     """Write ``columns`` (name -> (values, unit, description)) as Parquet; returns the rows."""
     described = {name: (values, _arrow_type(values), unit, description)
                  for name, (values, unit, description) in columns.items()}
-    table = described_table(described, config_yaml=config_yaml, provenance=provenance,
-                            diagnostics=diagnostics)
-    pq.write_table(table, str(path), compression="zstd")
-    return table.num_rows
+    return write_tables(path, [described_table(described, config_yaml=config_yaml,
+                                               provenance=provenance, diagnostics=diagnostics)])
 
 
 def _json_type(values) -> object:
