@@ -25,7 +25,7 @@ WARM_RUNS = 3
 IMPORT_RUNS = 5
 #: Modules timed on import: what the commands load, and what they no longer load.
 IMPORTS = ("numpy", "yaml", "click", "pyarrow.parquet", "mcap.writer", "tqdm", "scipy.linalg",
-           "numba", "pandas", "matplotlib.pyplot", "pint", "core.config", "core.studies",
+           "numba", "pandas", "matplotlib.pyplot", "pint", "core.config", "core.runs",
            "core.datasets", "core.model.api", "cli.main")
 
 

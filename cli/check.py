@@ -29,7 +29,8 @@ def command(config, mechanisms):
       finger check configs/paper.yaml
     """
     from core.config import is_linkage_file, load_config
-    from core.studies import PAPER_WORKSPACE, check_config, step_label
+    from core.checks import PAPER_WORKSPACE, check_config
+    from core.study_plan import step_label
 
     if is_linkage_file(config):
         from cli import linkage

@@ -72,7 +72,8 @@ def command(config, mechanism, steps, variants, variant_runs, out, overwrite):
       finger error-study --steps 0.2mm,20um,2um --variants paper,event,corrector,heun,event+corrector
     """
     from core.config import is_linkage_file, load_config
-    from core.studies import default_config_path, error_study, error_study_ticks
+    from core.study_output import error_study
+    from core.study_plan import default_config_path, error_study_ticks
 
     if config is not None and is_linkage_file(config):
         from cli import linkage
@@ -110,7 +111,7 @@ def _paper_table(study) -> str:
 def _variant_table(study) -> str:
     """One line per (variant, step): errors, wall time, cost per step against the paper's,
     and the fitted order of each variant."""
-    from core.studies import step_label
+    from core.study_plan import step_label
     from core.variant_study import by_variant, fitted_orders
 
     records = study.variant_records

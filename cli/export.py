@@ -68,7 +68,7 @@ def mjcf(config, mechanism, command_text, output, overwrite, load):
     from core.paper_linkage import load_any_linkage
     from core.mjcf import export_mjcf
     from core.output import atomic_write_bytes
-    from core.studies import StudyInputError
+    from core.study_plan import StudyInputError
 
     cfg = load_any_linkage(config)
     name = mechanism or next(iter(cfg.mechanisms))

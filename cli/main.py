@@ -148,7 +148,7 @@ def exit_code(exc: BaseException) -> int:
         return getattr(sys.modules.get(module), name, None)
 
     invalid = [cls("core.config", "ConfigError"), cls("core.config", "QuantityError"),
-               cls("core.output", "OutputError"), cls("core.studies", "StudyInputError")]
+               cls("core.output", "OutputError"), cls("core.study_plan", "StudyInputError")]
     model = [cls("core.model.errors", "ModelError")]
     if any(c is not None and isinstance(exc, c) for c in invalid):
         return EXIT_INPUT

@@ -45,7 +45,7 @@ def command(config, out, overwrite):
       finger report configs/three-phalanx.yaml -o outputs/three
     """
     from core.config import is_linkage_file
-    from core.studies import default_config_path
+    from core.study_plan import default_config_path
 
     folder, overwrite = resolve_output(out, overwrite)
     path = config if config is not None else default_config_path()

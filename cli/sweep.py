@@ -9,8 +9,8 @@ from cli.options import (
     resolve_output, say,
 )
 
-MODEL_CHOICES = ("ksm", "qsm")  # = core.studies.MODELS (not imported here: keeps --help fast)
-SWITCHING_CHOICES = ("exact", "paper")  # = core.studies.SWITCHING
+MODEL_CHOICES = ("ksm", "qsm")  # = core.study_plan.MODELS (not imported here: keeps --help fast)
+SWITCHING_CHOICES = ("exact", "paper")  # = core.study_plan.SWITCHING
 
 
 class VariantChoice(click.Choice):
@@ -83,7 +83,8 @@ def command(config, mechanisms, model, steps, variant, switching, out, overwrite
       finger sweep configs/paper.yaml -m a --model qsm --step 0.2mm --variant event+corrector
     """
     from core.config import is_linkage_file, load_config
-    from core.studies import planned_sweep_files, sweep_study
+    from core.study_output import sweep_study
+    from core.study_plan import planned_sweep_files
 
     steps = [s for group in steps for s in group]
     if steps and model != "qsm":

@@ -42,7 +42,7 @@ def command(config, mechanisms, engine, points, out, overwrite):
     from core.paper_linkage import load_any_linkage
     from core.mjcf_validate import COMMAND_UNIT, EngineNotConverged, summary, validate
     from core.output import atomic_write_bytes
-    from core.studies import StudyInputError
+    from core.study_plan import StudyInputError
 
     folder, overwrite = resolve_output(out, overwrite)
     cfg = load_any_linkage(config)

@@ -209,18 +209,18 @@ def test_config_variant_names_the_qsm_runs(tmp_path):
     """qsm.variant of the config is the QSM algorithm of a sweep without --variant."""
     import yaml
 
-    from core import studies
+    from core import study_plan
 
     data = yaml.safe_load(PAPER.read_text())
     data["qsm"]["variant"] = "heun"
     path = tmp_path / "heun.yaml"
     path.write_text(yaml.safe_dump(data))
     cfg = load_config(path)
-    assert studies.planned_sweep_files(cfg, ["a"], "qsm", [2e-4]) == [
+    assert study_plan.planned_sweep_files(cfg, ["a"], "qsm", [2e-4]) == [
         "qsm_a_0.2mm_heun.parquet", "qsm_a_0.2mm_heun.mcap"]
-    assert studies.planned_sweep_files(cfg, ["a"], "qsm", [2e-4], variant="paper") == [
+    assert study_plan.planned_sweep_files(cfg, ["a"], "qsm", [2e-4], variant="paper") == [
         "qsm_a_0.2mm.parquet", "qsm_a_0.2mm.mcap"]
-    assert studies.planned_sweep_files(cfg, ["a"]) == ["ksm_a.parquet", "ksm_a.mcap"]
+    assert study_plan.planned_sweep_files(cfg, ["a"]) == ["ksm_a.parquet", "ksm_a.mcap"]
     result = finger("sweep", path, "-m", "a", "--model", "qsm", "--step", "0.2mm", "-o", tmp_path / "out")
     assert result.exit_code == 0, result.output
     entry = manifest(tmp_path / "out")["qsm_a_0.2mm_heun.parquet"]
@@ -380,9 +380,9 @@ def test_check_quiet_prints_nothing():
 
 def test_command_choices_match_the_library_registries():
     from cli import sweep
-    from core import studies
-    assert sweep.MODEL_CHOICES == tuple(studies.MODELS)
-    assert sweep.SWITCHING_CHOICES == tuple(studies.SWITCHING)
+    from core import study_plan
+    assert sweep.MODEL_CHOICES == tuple(study_plan.MODELS)
+    assert sweep.SWITCHING_CHOICES == tuple(study_plan.SWITCHING)
 
 
 def test_sweep_help_lists_the_variants():

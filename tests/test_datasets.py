@@ -1,4 +1,5 @@
-"""core.datasets / core.output / core.studies: what is written is what was computed.
+"""core.datasets, core.output and the studies (core.runs, core.study_output): what is
+written is what was computed.
 
 Files are reopened with pyarrow, pandas and the mcap reader; every MCAP
 message is validated against its channel's JSON schema; values are compared
@@ -21,7 +22,7 @@ import pyarrow.parquet as pq
 import pytest
 import yaml
 
-from core import datasets, studies
+from core import datasets, runs, study_output, study_plan
 
 ROOT = Path(__file__).resolve().parents[1]
 from core.config import load_config
@@ -41,8 +42,8 @@ def paper():
 def written(paper, tmp_path_factory):
     """KSM of mechanism (a) and its QSM at 0.2 mm, written by sweep_study."""
     out = tmp_path_factory.mktemp("datasets")
-    ksm = studies.sweep_study(paper, out, mechanisms=["a"])
-    qsm = studies.sweep_study(paper, out, mechanisms=["a"], model="qsm", steps=[2e-4])
+    ksm = study_output.sweep_study(paper, out, mechanisms=["a"])
+    qsm = study_output.sweep_study(paper, out, mechanisms=["a"], model="qsm", steps=[2e-4])
     return out, ksm.runs[0], qsm.runs[0]
 
 
@@ -109,7 +110,7 @@ def test_parquet_metadata_holds_the_resolved_config_and_provenance(written, pape
 
 
 def test_error_summary_table(paper, tmp_path):
-    result = studies.error_study(paper, tmp_path, steps=[2e-4, 2e-5])
+    result = study_output.error_study(paper, tmp_path, steps=[2e-4, 2e-5])
     table = pd.read_parquet(tmp_path / "error_a.parquet")
     assert table["step"].tolist() == [2e-4, 2e-5]
     assert table["qsm_iterations"].tolist() == [100, 1000]
@@ -224,7 +225,7 @@ def test_decimation_keeps_events_and_last_row():
 
 
 def test_same_config_same_bytes_apart_from_provenance(paper, tmp_path):
-    run = studies.run_ksm(paper, "b")
+    run = runs.run_ksm(paper, "b")
     p = paper.mechanisms["b"].design.as_vector()
     for name in ("one", "two"):
         kwargs = dict(config_yaml="x: 1\n", provenance={"fixed": True})
@@ -268,7 +269,7 @@ def test_a_long_run_is_held_as_its_rows_only(paper, tmp_path, monkeypatch):
     row from computation to files (their derived columns are never computed whole),
     and the table goes out one row group of CHUNK_ROWS at a time."""
     monkeypatch.setattr(datasets, "CHUNK_ROWS", 1000)
-    out = studies.sweep_study(paper, tmp_path, mechanisms=["a"], model="qsm", steps=[2e-6])
+    out = study_output.sweep_study(paper, tmp_path, mechanisms=["a"], model="qsm", steps=[2e-6])
     run = out.runs[0]
     assert run.rows == 10_001
     for sweep in (run.sweep, run.reference):
@@ -292,7 +293,7 @@ def test_arrow_arrays_are_made_without_pandas():
 
 
 def test_step_labels():
-    assert [studies.step_label(s) for s in (2e-4, 2e-5, 2e-6, 2e-7, 1e-3, 5e-9)] == \
+    assert [study_plan.step_label(s) for s in (2e-4, 2e-5, 2e-6, 2e-7, 1e-3, 5e-9)] == \
         ["0.2mm", "20um", "2um", "0.2um", "1mm", "5nm"]
 
 
@@ -346,13 +347,13 @@ def test_a_sweep_that_does_not_keep_its_runs_writes_the_same_tables(paper, writt
     """``keep_runs=False`` (what ``finger sweep`` uses, to hold one run at a time) writes
     the same data and returns no runs."""
     out, _, _ = written
-    result = studies.sweep_study(paper, tmp_path, mechanisms=["a", "b"], model="qsm", steps=[2e-4, 2e-5],
+    result = study_output.sweep_study(paper, tmp_path, mechanisms=["a", "b"], model="qsm", steps=[2e-4, 2e-5],
                                  keep_runs=False)
     assert result.runs == []
     names = sorted(e["file"] for e in result.entries if e["file"].endswith(".parquet"))
     assert names == ["qsm_a_0.2mm.parquet", "qsm_a_20um.parquet", "qsm_b_0.2mm.parquet", "qsm_b_20um.parquet"]
     pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / "qsm_a_0.2mm.parquet"),
                                   pd.read_parquet(out / "qsm_a_0.2mm.parquet"))
-    kept = studies.run_sweep(paper, ["b"], "qsm", [2e-5])[0]
+    kept = runs.run_sweep(paper, ["b"], "qsm", [2e-5])[0]
     np.testing.assert_array_equal(pq.read_table(tmp_path / "qsm_b_20um.parquet")["theta_p"].to_numpy(),
                                   kept.sweep["theta_p"])

@@ -121,7 +121,7 @@ def test_compiled_run_says_so(tmp_path):
 
 def test_auto_picks_python_for_small_runs_only():
     from core.config import load_config
-    from core.studies import run_work
+    from core.study_plan import run_work
 
     cfg = load_config(PAPER)
     assert run_work(cfg, ["a"]) == 201

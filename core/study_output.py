@@ -1,0 +1,242 @@
+"""Writing studies: the runs of ``core.runs`` as Parquet + MCAP with a manifest
+(``core.output``), refusing to overwrite before any work is done.
+
+* ``sweep_study`` / ``error_study``: run and write; every run's files carry
+  the provenance (tool and config, the kernel mode, the machine, measured wall
+  times) and, for a KSM run, its design diagnostics: in its Parquet schema
+  metadata (``finger.diagnostics``), its MCAP metadata and its manifest entries
+  (``diagnostics``).
+"""
+from __future__ import annotations
+
+import datetime as _dt
+import os
+import platform
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from core.config import StudyConfig
+from core.runs import ErrorStudy, RunResult, compile_in_children, iter_sweep, run_error_study
+from core.study_plan import (
+    PAPER_VARIANT, VARIANT_TIMING_REPEATS, Progress, canonical_variants, choose_kernels,
+    default_error_mechanism, planned_error_files, planned_sweep_files, step_label, sweep_variant,
+    tick,
+)
+
+def tool_version() -> str:
+    from core import __version__
+    return __version__
+
+
+def machine_info() -> dict:
+    """Where the timings were measured: CPU model, core count, Python and library versions."""
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            names = [line.split(":", 1)[1].strip() for line in f if line.startswith("model name")]
+        cpu = names[0] if names else cpu
+    except OSError:
+        pass
+    return {"cpu": cpu, "cores": os.cpu_count(), "platform": platform.platform(),
+            "python": platform.python_version(), "numpy": np.__version__,
+            "numba": _version_of("numba")}
+
+
+def _version_of(package: str) -> str:
+    """An installed package's version, without importing it (numba takes 0.3 s to import)."""
+    module = sys.modules.get(package)
+    if module is not None:
+        return module.__version__
+    from importlib.metadata import version
+    return version(package)
+
+
+@dataclass
+class StudyOutput:
+    """What a study wrote: the manifest path and its new entries, and the runs."""
+
+    manifest: Path
+    entries: list[dict]
+    runs: list[RunResult] = field(default_factory=list)
+    error_study: ErrorStudy | None = None
+
+
+def _now() -> str:
+    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+
+
+def _provenance(config: StudyConfig, study: str, extra: dict) -> dict:
+    from core import kernels
+
+    return {"tool": "finger", "version": tool_version(), "study": study,
+            "config": {"path": str(config.path), "sha256": config.sha256},
+            "kernels": kernels.mode(), "created_utc": _now(), **extra}
+
+
+def _entry(config: StudyConfig, study: str, fmt: str, run: RunResult | None, **extra) -> dict:
+    base = {"format": fmt, "study": study, "config_sha256": config.sha256,
+            "config_path": str(config.path), "tool_version": tool_version()}
+    if run is not None:
+        base.update(kind=run.kind, mechanism=run.mechanism, model=run.model, step=run.step,
+                    step_label=step_label(run.step) if run.step else None, rows=run.rows,
+                    timings=run.timings())
+        if run.kind == "qsm":
+            base["variant"] = run.variant
+        if run.diagnostics is not None:
+            base["diagnostics"] = run.diagnostics.as_dict()
+    return {**base, **extra}
+
+
+def write_run(session, config: StudyConfig, run: RunResult, study: str,
+              machine: dict | None = None) -> None:
+    """Stage the Parquet table and MCAP recording of one run in ``session``."""
+    from core.datasets import mcap_frames, run_column_chunks, write_mcap, write_parquet_chunks
+
+    config_yaml = yaml.safe_dump(config.resolved, sort_keys=False)
+    mech = config.mechanisms[run.mechanism]
+    run_info = {"kind": run.kind, "mechanism": run.mechanism, "model": run.model,
+                "step_m": run.step, "rows": run.rows}
+    if run.kind == "qsm":
+        run_info["variant"] = run.variant
+    prov = _provenance(config, study, {"run": run_info, "timings": run.timings(),
+                                       "machine": machine or machine_info()})
+    diagnostics = run.diagnostics.as_dict() if run.diagnostics is not None else None
+    t0 = time.perf_counter()
+    name = f"{run.name}.parquet"
+    write_parquet_chunks(session.stage(name), run_column_chunks(run.sweep, run.reference),
+                         config_yaml=config_yaml, provenance=prov, diagnostics=diagnostics)
+    session.add(name, _entry(config, study, "parquet", run, write_s=time.perf_counter() - t0))
+    t0 = time.perf_counter()
+    name = f"{run.name}.mcap"
+    info = write_mcap(session.stage(name), mcap_frames(run.sweep, run.reference), mech.design.as_vector(),
+                      config_yaml=config_yaml, config_text=config.text,
+                      config_name=config.path.name, provenance=prov,
+                      distal_length=mech.drawing.n, tool=f"finger {tool_version()}",
+                      diagnostics=diagnostics)
+    session.add(name, _entry(config, study, "mcap", run, frames=info["frames"],
+                             stride=info["stride"], log_period_ns=info["log_period_ns"],
+                             write_s=time.perf_counter() - t0))
+
+
+def sweep_study(config: StudyConfig, out: str | os.PathLike, *, mechanisms=None,
+                model: str = "ksm", steps=None, exact: bool = True, overwrite: bool = False,
+                progress: Progress | None = None, variant: str | None = None,
+                keep_runs: bool = True) -> StudyOutput:
+    """``run_sweep``, then every run's Parquet + MCAP and the manifest in ``out``.
+
+    Refuses (OutputExistsError) before computing if a file exists and not
+    ``overwrite``; writes nothing if a run fails or is interrupted.
+    ``progress`` is called twice per run: once computed, once written.
+    ``variant``: the QSM variant (default: the config's ``qsm.variant``).
+    ``keep_runs`` False: each run is written as soon as it is computed and not
+    kept (the output's ``runs`` is then empty), which bounds the memory to one run.
+    """
+    from core.output import OutputSession
+
+    kernel_mode = choose_kernels(config, mechanisms, model, steps)
+    files = planned_sweep_files(config, mechanisms, model, steps, exact, variant)
+    t0 = time.perf_counter()
+    machine = machine_info()
+    study = {"study": "sweep", "model": model, "switching": "exact" if exact else "paper",
+             "kernels": kernel_mode,
+             "config_path": str(config.path), "config_sha256": config.sha256,
+             "tool_version": tool_version(), "created_utc": _now(), "machine": machine}
+    if model == "qsm":
+        study["variant"] = sweep_variant(config, model, variant)
+    with OutputSession(Path(out), overwrite, study) as session:
+        session.claim(files)
+        if model == "qsm":
+            compile_in_children([study["variant"]])
+        else:
+            compile_in_children([], groups=("ksm",))
+        runs = []
+        for run in iter_sweep(config, mechanisms, model, steps, exact, progress, variant):
+            write_run(session, config, run, "sweep", machine)
+            tick(progress, f"wrote {run.name}")
+            if keep_runs:
+                runs.append(run)
+            del run  # written: with keep_runs False, nothing holds it now
+        study["timings"] = {"total_s": time.perf_counter() - t0}
+        manifest = session.commit()
+        return StudyOutput(manifest, session.entries, runs)
+
+
+def error_study(config: StudyConfig, out: str | os.PathLike, *, mechanism: str | None = None,
+                steps=None, overwrite: bool = False, progress: Progress | None = None,
+                variants=None, variant_runs: bool = True) -> StudyOutput:
+    """``run_error_study`` written to ``out``: each run (one per step and variant;
+    Parquet + MCAP, with the KSM reference and the discrepancies),
+    ``error_<mechanism>.parquet`` (one row per step of the paper's QSM) and, with
+    ``variants``, ``variants_<mechanism>.parquet`` (one row per step and variant),
+    with wall times in the manifest and provenance. ``variant_runs`` False writes
+    the runs of the paper's QSM only. ``progress`` is called ``error_study_ticks``
+    times."""
+    from core.output import OutputSession
+
+    kernel_mode = choose_kernels(
+        config, [mechanism or default_error_mechanism(config)], "qsm", steps,
+        len(variants or [PAPER_VARIANT]) * (1 + VARIANT_TIMING_REPEATS * (variants is not None)))
+    files = planned_error_files(config, mechanism, steps, variants, variant_runs)
+    t0 = time.perf_counter()
+    machine = machine_info()
+    study = {"study": "error-study", "kernels": kernel_mode, "config_path": str(config.path),
+             "config_sha256": config.sha256, "tool_version": tool_version(),
+             "created_utc": _now(), "machine": machine}
+    with OutputSession(Path(out), overwrite, study) as session:
+        session.claim(files)
+        compile_in_children(canonical_variants(variants if variants is not None else [PAPER_VARIANT]))
+        result = run_error_study(config, mechanism, steps, progress, variants, variant_runs)
+        for run in result.runs:
+            write_run(session, config, run, "error-study", machine)
+            tick(progress, f"wrote {run.name}")
+        if result.paper_runs:
+            _write_error_summary(session, config, result, machine)
+        if result.variant_records is not None:
+            study["variants"] = result.variants
+            _write_variant_summary(session, config, result, machine)
+        study["timings"] = {"warmup_s": result.warmup_time,
+                            "total_s": time.perf_counter() - t0}
+        manifest = session.commit()
+        return StudyOutput(manifest, session.entries, result.runs, result)
+
+
+def _write_error_summary(session, config: StudyConfig, result: ErrorStudy, machine: dict) -> None:
+    """Stage ``error_<m>.parquet``: one row per step of the paper's QSM (Fig. 6)."""
+    from core.datasets import write_parquet
+
+    name = f"error_{result.mechanism}.parquet"
+    timings = {"warmup_s": result.warmup_time, "runs": result.timings()}
+    prov = _provenance(config, "error-study", {"mechanism": result.mechanism,
+                                               "timings": timings, "machine": machine})
+    write_parquet(session.stage(name), result.summary_columns(),
+                  config_yaml=yaml.safe_dump(config.resolved, sort_keys=False), provenance=prov)
+    paper = result.paper_runs
+    session.add(name, _entry(config, "error-study", "parquet", None, kind="error",
+                             mechanism=result.mechanism, step=None,
+                             steps=[r.step for r in paper], rows=len(paper), timings=timings))
+
+
+def _write_variant_summary(session, config: StudyConfig, result: ErrorStudy, machine: dict) -> None:
+    """Stage ``variants_<m>.parquet``: one row per (step, variant) of the variant error
+    study; its measured wall times go to the provenance and the manifest only."""
+    from core.datasets import write_parquet
+    from core.variant_study import fitted_orders
+
+    name = f"variants_{result.mechanism}.parquet"
+    timings = {"warmup_s": result.warmup_time, "study_s": result.variant_wall_time,
+               "runs": result.variant_timings()}
+    orders = fitted_orders(result.variant_records)
+    prov = _provenance(config, "error-study", {"mechanism": result.mechanism,
+                                               "variants": result.variants,
+                                               "timings": timings, "machine": machine})
+    write_parquet(session.stage(name), result.variant_columns(),
+                  config_yaml=yaml.safe_dump(config.resolved, sort_keys=False), provenance=prov)
+    session.add(name, _entry(config, "error-study", "parquet", None, kind="variants",
+                             mechanism=result.mechanism, step=None, steps=result.steps,
+                             variants=result.variants, rows=len(result.variant_records),
+                             fitted_orders=orders, timings=timings))
