@@ -203,12 +203,15 @@ def resolve_output(out: Path | None, overwrite: bool | None) -> tuple[Path, bool
 def progress_bar(total: int, description: str):
     """A tqdm bar on stderr, yielded as a callback ``tick(label)``.
 
-    Silent with ``-q`` or when stderr is not a terminal (pipes, CI, tests).
+    Silent with ``-q`` or when stderr is not a terminal (pipes, CI, tests); tqdm is
+    then not imported.
     """
+    if settings().verbosity < 0 or not sys.stderr.isatty():
+        yield lambda label: None
+        return
     from tqdm import tqdm
 
-    disable = settings().verbosity < 0 or not sys.stderr.isatty()
-    with tqdm(total=total, desc=description, unit="task", disable=disable, file=sys.stderr,
+    with tqdm(total=total, desc=description, unit="task", file=sys.stderr,
               leave=False, dynamic_ncols=True) as bar:
         def tick(label: str) -> None:
             bar.set_postfix_str(label, refresh=False)

@@ -227,7 +227,11 @@ def _model_call(config: StudyConfig, mechanism: str, model: str, fn, *args, **kw
 def warm_up(p: np.ndarray, variants=(), qsm: bool = True) -> float:
     """Compile (or load from numba's cache) every kernel a study uses, the QSM's only
     if ``qsm`` (a KSM sweep needs none of them), the kernels of the QSM ``variants``
-    too; returns the time [s]."""
+    too; returns the time [s]. Uncompiled kernels have nothing to compile or load: 0."""
+    from core import kernels
+
+    if kernels.mode() != "compiled":
+        return 0.0
     from core.model.api import ksm_sweep, qsm_sweep
     from core.model.api_variants import qsm_variant_sweep
     from core.model.points import stiffness_terms_rows
