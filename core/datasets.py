@@ -178,8 +178,9 @@ def run_columns(sweep, reference=None) -> dict[str, np.ndarray]:
 
 
 #: Rows of a run written at a time (one Parquet row group): a long run's table is never
-#: held whole, only its sweep rows.
-CHUNK_ROWS = 65_536
+#: held whole, only its sweep rows. A part's columns (the run's, its derived ones and its
+#: reference's) are about 140 floats a row, so the part size sets the writing's memory.
+CHUNK_ROWS = 16_384
 
 
 class RowColumns(Mapping):
@@ -320,8 +321,12 @@ def write_parquet_chunks(path: str | Path, chunks, *, config_yaml: str, provenan
 
 def write_tables(path: str | Path, tables) -> int:
     """Write Arrow ``tables`` (the same schema, consecutive parts of one table) as one
-    Parquet file at ``path``, a row group each, zstd; returns the row count."""
-    writer, rows = None, 0
+    Parquet file at ``path``, a row group each, zstd; returns the row count.
+
+    Each part is encoded and compressed in a thread while the next part is made (pyarrow
+    releases the GIL there), so a long run's writing overlaps the computing of its
+    columns; the parts are written one at a time, in order, so the file is the same."""
+    writer, rows, writing = None, 0, None
     try:
         for table in tables:
             if writer is None:
@@ -329,12 +334,45 @@ def write_tables(path: str | Path, tables) -> int:
                 # in every row group before falling back, which costs more than the write.
                 writer = pq.ParquetWriter(str(path), table.schema, compression="zstd",
                                           use_dictionary=False)
-            writer.write_table(table)
+            if writing is not None:
+                writing.result()
+            writing = _ThreadCall(writer.write_table, table)
             rows += table.num_rows
+        if writing is not None:
+            writing.result()
     finally:
+        if writing is not None:
+            writing.wait()
         if writer is not None:
             writer.close()
     return rows
+
+
+class _ThreadCall:
+    """``fn(*args)`` running in a thread of its own; ``result`` waits for it and raises
+    what it raised, ``wait`` only waits."""
+
+    def __init__(self, fn, *args):
+        import threading
+
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, args=(fn, args), daemon=True)
+        self._thread.start()
+
+    def _run(self, fn, args):
+        try:
+            fn(*args)
+        except BaseException as exc:  # re-raised in the caller's thread by ``result``
+            self._error = exc
+
+    def wait(self) -> None:
+        self._thread.join()
+
+    def result(self) -> None:
+        self.wait()
+        if self._error is not None:
+            error, self._error = self._error, None
+            raise error
 
 
 def parquet_units(path: str | Path) -> dict[str, str]:

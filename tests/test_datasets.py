@@ -264,6 +264,26 @@ def test_a_table_written_in_parts_is_the_table_written_whole(paper, tmp_path):
     assert not isinstance(lazy.columns, dict) and lazy.columns._derived is None  # never whole
 
 
+def test_a_part_that_fails_while_written_or_made_stops_the_write(tmp_path):
+    """Parts are written in a thread while the next is made: an error in either (a part
+    whose schema differs, a part that cannot be made) reaches the caller, after the
+    part being written is done and the file closed."""
+    import pyarrow as pa
+
+    good = pa.table({"a": np.arange(3.0)})
+    with pytest.raises(ValueError, match="schema"):
+        datasets.write_tables(tmp_path / "a.parquet", [good, pa.table({"b": np.arange(3)})])
+
+    def parts():
+        yield good
+        raise RuntimeError("the second part failed")
+
+    path = tmp_path / "b.parquet"
+    with pytest.raises(RuntimeError, match="second part"):
+        datasets.write_tables(path, parts())
+    assert pq.read_table(path)["a"].to_pylist() == [0.0, 1.0, 2.0]  # closed after the first
+
+
 def test_a_long_run_is_held_as_its_rows_only(paper, tmp_path, monkeypatch):
     """What bounds a long run's memory: a QSM run and its KSM reference stay 8 floats a
     row from computation to files (their derived columns are never computed whole),
