@@ -4,6 +4,8 @@ collected, not raised. Angles [rad], lengths [m].
 """
 from __future__ import annotations
 
+import os
+import pickle
 from dataclasses import dataclass
 
 from core.config import ConfigError, StudyConfig
@@ -78,6 +80,69 @@ def check_mechanism(config: StudyConfig, name: str) -> MechanismCheck:
 
 
 def check_config(config: StudyConfig, mechanisms=None) -> list[MechanismCheck]:
-    """``check_mechanism`` for each mechanism (all by default)."""
+    """``check_mechanism`` for each mechanism (all by default).
+
+    With the kernels uncompiled, the trial sweeps are most of a check's time: the
+    mechanisms are then shared among this process and forked children, one per core
+    (``check_workers``). A mechanism a child found a problem in is checked here again,
+    so that its errors are this process' own; the same code runs either way."""
     choose_kernels(config, mechanisms)
-    return [check_mechanism(config, n) for n in select_mechanisms(config, mechanisms)]
+    names = select_mechanisms(config, mechanisms)
+    workers = check_workers(len(names))
+    children = [_ForkedChecks(config, names[k::workers]) for k in range(1, workers)]
+    try:
+        checks = {n: check_mechanism(config, n) for n in names[::workers]}
+    finally:
+        found = [child.results() for child in children]
+    for results in found:
+        checks.update(results)
+    return [checks.get(n) or check_mechanism(config, n) for n in names]
+
+
+def check_workers(mechanisms: int) -> int:
+    """Processes that share a check of ``mechanisms``: one per core available when the
+    kernels run uncompiled and the system can fork, else one (compiled, a trial sweep
+    takes about a millisecond)."""
+    from core import kernels
+
+    if mechanisms < 2 or kernels.mode() != "python" or not hasattr(os, "fork"):
+        return 1
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return max(1, min(mechanisms, cores or 1))
+
+
+class _ForkedChecks:
+    """``check_mechanism`` of ``names`` in a forked child; ``results`` waits for it and
+    returns those without a problem, by name (none if the child failed)."""
+
+    def __init__(self, config: StudyConfig, names: list[str]):
+        read, write = os.pipe()
+        self._pid = os.fork()
+        if self._pid == 0:
+            os.close(read)
+            _child_checks(config, names, write)
+        os.close(write)
+        self._read = read
+
+    def results(self) -> dict[str, MechanismCheck]:
+        with os.fdopen(self._read, "rb") as pipe:
+            data = pipe.read()
+        _, status = os.waitpid(self._pid, 0)
+        return pickle.loads(data) if status == 0 and data else {}
+
+
+def _child_checks(config: StudyConfig, names: list[str], write: int) -> None:
+    """The forked child: its checks, pickled to ``write``; it ends here, whatever happens
+    (``os._exit``: none of the parent's exit handlers or buffers run twice)."""
+    status = 1
+    try:
+        found = {}
+        for name in names:
+            check = check_mechanism(config, name)
+            if check.ok:
+                found[name] = check
+        with os.fdopen(write, "wb") as pipe:
+            pickle.dump(found, pipe)
+        status = 0
+    finally:
+        os._exit(status)

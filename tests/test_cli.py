@@ -373,6 +373,47 @@ def test_ksm_datasets_carry_their_diagnostics(swept):
     assert parquet_diagnostics(out / "ksm_d.parquet")["closing_class"] == "simultaneous"
 
 
+CHECK_SHARED = """
+import dataclasses, os, sys
+os.environ["FINGER_KERNELS"] = "python"
+from core import checks
+from core.config import load_config
+
+def described(c):
+    fields = {f.name: getattr(c, f.name) for f in dataclasses.fields(c)
+              if f.name not in ("problems", "diagnostics")}
+    return repr((fields, c.diagnostics.as_dict(), [str(p) for p in c.problems]))
+
+here = []
+run_here = checks.check_mechanism
+checks.check_mechanism = lambda config, name: here.append(name) or run_here(config, name)
+cfg = load_config(sys.argv[1])
+checks.check_workers = lambda n: 3
+shared = [described(c) for c in checks.check_config(cfg)]
+in_parent = sorted(here)
+checks.check_workers = lambda n: 1
+alone = [described(c) for c in checks.check_config(cfg)]
+print(shared == alone, len(shared), ",".join(in_parent))
+"""
+
+
+def test_a_check_shared_with_forked_children_is_the_check_done_alone(tmp_path):
+    """Uncompiled, the mechanisms of a check are shared among the process and forked
+    children: every field and diagnostic is the same as checked in one process (repr:
+    the floats to the bit); the children's checks come back (here: mechanisms b and c of
+    three workers), and one with a problem is checked again in the process itself."""
+    text = PAPER.read_text()
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(text.replace("\n  b:\n", "\n  c_far:\n    description: q_c out of reach\n"
+                                "    object: {q_c: [15 mm, 35 mm]}\n  b:\n", 1))
+    # a, b, c, d: this process checks a and d; a, c_far, b, c, d: a and c, then c_far again
+    for config, parent in ((PAPER, "a,d"), (bad, "a,c,c_far")):
+        out = subprocess.run([sys.executable, "-c", CHECK_SHARED, str(config)], cwd=ROOT,
+                             capture_output=True, text=True, check=True).stdout.split()
+        assert out[0] == "True", out
+        assert out[2] == parent, out
+
+
 def test_check_quiet_prints_nothing():
     result = finger("-q", "check", PAPER)
     assert result.exit_code == 0 and result.stdout == ""
