@@ -35,16 +35,22 @@ def tool_version() -> str:
 
 def machine_info() -> dict:
     """Where the timings were measured: CPU model, core count, Python and library versions."""
-    cpu = platform.processor() or platform.machine()
+    return {"cpu": _cpu_name(), "cores": os.cpu_count(), "platform": platform.platform(),
+            "python": platform.python_version(), "numpy": np.__version__,
+            "numba": _version_of("numba")}
+
+
+def _cpu_name() -> str:
+    """The CPU model from /proc/cpuinfo, else what ``platform`` says (on Linux
+    ``platform.processor`` runs ``uname -p``, a process of its own)."""
     try:
         with open("/proc/cpuinfo", encoding="utf-8") as f:
             names = [line.split(":", 1)[1].strip() for line in f if line.startswith("model name")]
-        cpu = names[0] if names else cpu
+        if names:
+            return names[0]
     except OSError:
         pass
-    return {"cpu": cpu, "cores": os.cpu_count(), "platform": platform.platform(),
-            "python": platform.python_version(), "numpy": np.__version__,
-            "numba": _version_of("numba")}
+    return platform.processor() or platform.machine()
 
 
 def _version_of(package: str) -> str:
