@@ -63,9 +63,18 @@ def _runs(args_of, n: int, env=None) -> tuple[float, float]:
     return statistics.median(walls), peak
 
 
+def compile_bytecode() -> None:
+    """Write the bytecode of ``core`` and ``cli``, as an installed package has it (pip
+    compiles it at install): with PYTHONDONTWRITEBYTECODE set, as in this project's
+    sessions, every run would otherwise compile the sources again."""
+    subprocess.run([sys.executable, "-m", "compileall", "-q", "core", "cli"], cwd=ROOT, check=True,
+                   capture_output=True)
+
+
 def command_rows(tmp: Path) -> list[Row]:
     out = lambda name: (lambda k: str(tmp / f"{name}-{k}"))  # noqa: E731
     rows = []
+    compile_bytecode()
     help_wall, _ = _runs(lambda k: ["--help"], WARM_RUNS)
     heavy = _help_imports()
     rows.append(Row(f"finger --help [s]; heavy modules it imports: {', '.join(heavy) or 'none'}",
