@@ -27,9 +27,9 @@ import numpy as np
 
 from .design import (
     I_A, I_ALPHA, I_B, I_C, I_D, I_D1, I_E, I_G, I_GAMMA, I_H, I_L, I_LP, I_M,
-    I_THPC, I_XPC, I_XQC, I_YPC, I_YQC,
+    I_PHI, I_THPC, I_XPC, I_XQC, I_YPC, I_YQC,
 )
-from .qg2011 import distal_angle, four_bar, second_contact_distance
+from .qg2011 import second_contact_distance
 
 #: Joint and point names returned by ``joint_positions`` (all [m], base frame).
 JOINTS = (
@@ -71,6 +71,22 @@ def _unit(angle: float) -> np.ndarray:
     return np.array([math.cos(angle), math.sin(angle)])
 
 
+def _libm(fn, values: np.ndarray) -> np.ndarray:
+    """``fn`` (a function of ``math``) of every element: the C library's result, which
+    numba's compiled kernels also get (numpy's own SIMD arccos differs from it at
+    round-off), so the points are the same floats whichever path computes them."""
+    return np.fromiter(map(fn, values.tolist()), dtype=float, count=values.size)
+
+
+def _acos(u: float) -> float:
+    """acos(u), NaN outside [-1, 1] as in the compiled kernels (``core.model.jit``)."""
+    return math.acos(u) if -1.0 <= u <= 1.0 else math.nan
+
+
+def _units(angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return _libm(math.cos, angles), _libm(math.sin, angles)
+
+
 def actuator_ground(p: np.ndarray) -> np.ndarray:
     """Fixed end of the actuator [m]: l (cos(2 alpha - gamma), sin(2 alpha - gamma)).
 
@@ -85,6 +101,70 @@ def link_a_angle(th_p: float, p: np.ndarray) -> float:
     return th_p - math.atan2(p[I_G], p[I_H])
 
 
+def four_bar_rows(th_1: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """th_2 [rad] of Eq. (12) at every th_1 [rad]: ``qg2011.four_bar``'s arithmetic, in
+    the same order, on arrays (NaN outside the four-bar workspace)."""
+    a, b, c, d = p[I_A], p[I_B], p[I_C], p[I_D]
+    r = np.sqrt(a * a + d * d - 2.0 * a * d * _libm(math.cos, th_1))
+    u_a = (r * r + a * a - d * d) / (2 * a * r)
+    u_b = (b * b + r * r - c * c) / (2 * b * r)
+    return _libm(_acos, u_a) + _libm(_acos, u_b)
+
+
+def joint_paths(th_p, th_1, p: np.ndarray, *, distal_length: float | None = None,
+                l_q=None) -> dict[str, np.ndarray]:
+    """Every joint of the finger at each configuration psi = (th_p[k], th_1[k]) [rad], as
+    ``JOINTS`` -> (n, 2) array of (x, y) [m]: ``joint_positions`` of each row, the same
+    floats, computed on whole arrays.
+
+    ``distal_length`` [m] as for ``joint_positions``; ``l_q`` [m], None or one value per
+    row, places x_q on the second phalanx where it is > 0, else at the default
+    l_q(th_pc) (a row's frozen l_q is 0 before the second contact).
+    """
+    with np.errstate(invalid="ignore", divide="ignore"):  # NaN outside the workspace
+        return _joint_paths(np.atleast_1d(np.asarray(th_p, dtype=float)),
+                            np.atleast_1d(np.asarray(th_1, dtype=float)), p, distal_length, l_q)
+
+
+def _joint_paths(th_p: np.ndarray, th_1: np.ndarray, p: np.ndarray, distal_length, l_q):
+    n_rows = th_p.size
+    th_2 = four_bar_rows(th_1, p)
+    th_q = th_2 + p[I_PHI] - math.pi           # qg2011.distal_angle
+    l_q0 = second_contact_distance(p[I_THPC], p)
+    n = l_q0 if distal_length is None else distal_length
+    lq = np.full(n_rows, l_q0)
+    if l_q is not None:
+        l_q = np.broadcast_to(np.asarray(l_q, dtype=float), (n_rows,))
+        lq = np.where(l_q > 0, l_q, lq)
+    cos_p, sin_p = _units(th_p)
+    th_a = th_p - math.atan2(p[I_G], p[I_H])   # link_a_angle
+    th_d = th_a - th_1                         # d is a turned clockwise by th_1
+    th_b = th_a + th_2 + math.pi               # interior angle th_2 at the a-b corner
+    cos_n, sin_n = _units(th_p + 0.5 * math.pi)
+    cos_d, sin_d = _units(th_d)
+    cos_b, sin_b = _units(th_b)
+    cos_s, sin_s = _units(th_p + th_q)         # the second phalanx
+    pivot = np.column_stack([p[I_E] * cos_p + p[I_G] * cos_n, p[I_E] * sin_p + p[I_G] * sin_n])
+    distal = np.column_stack([p[I_M] * cos_p, p[I_M] * sin_p])
+    unit_d = np.column_stack([cos_d, sin_d])
+    unit_s = np.column_stack([cos_s, sin_s])
+    fixed = lambda xy: np.tile(np.asarray(xy, dtype=float), (n_rows, 1))  # noqa: E731
+    return {
+        "O": np.zeros((n_rows, 2)),
+        "pivot_d": pivot,
+        "distal": distal,
+        "b_c": distal + p[I_B] * np.column_stack([cos_b, sin_b]),
+        "c_d": pivot + p[I_D] * unit_d,
+        "attach": pivot - p[I_D1] * unit_d,  # away from d's far end
+        "ground": fixed(actuator_ground(p)),
+        "tip": distal + n * unit_s,
+        "x_p": np.column_stack([p[I_LP] * cos_p, p[I_LP] * sin_p]),
+        "x_q": distal + lq[:, None] * unit_s,
+        "p_c": fixed([p[I_XPC], p[I_YPC]]),
+        "q_c": fixed([p[I_XQC], p[I_YQC]]),
+    }
+
+
 def joint_positions(th_p: float, th_1: float, p: np.ndarray, *,
                     distal_length: float | None = None,
                     l_q: float | None = None) -> dict[str, np.ndarray]:
@@ -97,33 +177,9 @@ def joint_positions(th_p: float, th_1: float, p: np.ndarray, *,
     l_q(th_pc). NaN positions outside the four-bar workspace (Eq. 12 has no
     solution there).
     """
-    th_2, _, _ = four_bar(th_1, p)
-    th_q = distal_angle(th_2, p)
-    l_q0 = second_contact_distance(p[I_THPC], p)
-    n = l_q0 if distal_length is None else distal_length
-    lq = l_q0 if l_q is None else l_q
-    phalanx = _unit(th_p)
-    th_a = link_a_angle(th_p, p)
-    th_d = th_a - th_1                      # d is a turned clockwise by th_1
-    th_b = th_a + th_2 + math.pi            # interior angle th_2 at the a-b corner
-    origin = np.zeros(2)
-    pivot = p[I_E] * phalanx + p[I_G] * _unit(th_p + 0.5 * math.pi)
-    distal = p[I_M] * phalanx
-    far_d = pivot + p[I_D] * _unit(th_d)
-    return {
-        "O": origin,
-        "pivot_d": pivot,
-        "distal": distal,
-        "b_c": distal + p[I_B] * _unit(th_b),
-        "c_d": far_d,
-        "attach": pivot - p[I_D1] * _unit(th_d),  # away from d's far end
-        "ground": actuator_ground(p),
-        "tip": distal + n * _unit(th_p + th_q),
-        "x_p": p[I_LP] * phalanx,
-        "x_q": distal + lq * _unit(th_p + th_q),
-        "p_c": np.array([p[I_XPC], p[I_YPC]]),
-        "q_c": np.array([p[I_XQC], p[I_YQC]]),
-    }
+    paths = joint_paths(th_p, th_1, p, distal_length=distal_length,
+                        l_q=None if l_q is None else [l_q])
+    return {name: xy[0] for name, xy in paths.items()}
 
 
 def link_lengths(joints: dict[str, np.ndarray]) -> dict[str, float]:
@@ -159,8 +215,10 @@ def four_bar_angles(joints: dict[str, np.ndarray]) -> tuple[float, float, float,
 
 
 def bounding_box(frames: list[dict[str, np.ndarray]], margin: float = 0.0):
-    """(x_min, x_max, y_min, y_max) [m] over every finite point of ``frames``, widened by ``margin``."""
-    pts = np.array([v for f in frames for v in f.values()])
+    """(x_min, x_max, y_min, y_max) [m] over every finite point of ``frames``, widened by
+    ``margin``; a frame is ``joint_positions`` (name -> (x, y)) or ``joint_paths``
+    (name -> (n, 2))."""
+    pts = np.concatenate([np.reshape(v, (-1, 2)) for f in frames for v in f.values()])
     pts = pts[np.all(np.isfinite(pts), axis=1)]
     lo, hi = pts.min(axis=0) - margin, pts.max(axis=0) + margin
     return lo[0], hi[0], lo[1], hi[1]

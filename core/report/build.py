@@ -324,9 +324,9 @@ def run_checks(data: ReportData) -> None:
         data.units_check["nm"] = float(np.max(np.abs(s["rho"] - s["rho0"])[keep]))
     except ModelError:
         data.units_check["nm"] = math.nan
-    drawn = [layout.link_lengths(layout.joint_positions(a, b, p))["rho"]
-             for a, b in zip(df["theta_p"], df["theta_1"])]
-    data.layout_rho_deviation = float(np.max(np.abs(np.array(drawn) - np.asarray(df["rho"]))))
+    joints = layout.joint_paths(df["theta_p"].to_numpy(), df["theta_1"].to_numpy(), p)
+    drawn = np.hypot(*(joints["attach"] - joints["ground"]).T)  # the bar "rho" of layout.LINKS
+    data.layout_rho_deviation = float(np.max(np.abs(drawn - df["rho"].to_numpy())))
     data.timings["cold_solve"] = _time_cold_solve(p, float(df["rho0"].iloc[0]))
 
 

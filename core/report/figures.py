@@ -327,9 +327,9 @@ def plot_finger(th_p: float, th_1: float, p: np.ndarray, *, ax=None, l_q=None,
 
 def finger_limits(run, p: np.ndarray, distal_length=None, margin=0.004):
     """Axis limits (x0, x1, y0, y1) [mm] enclosing the finger at every row of ``run``."""
-    frames = [layout.joint_positions(a, b, p, distal_length=distal_length)
-              for a, b in zip(_col(run, "theta_p"), _col(run, "theta_1"))]
-    return tuple(v * MM for v in layout.bounding_box(frames, margin))
+    paths = layout.joint_paths(_col(run, "theta_p"), _col(run, "theta_1"), p,
+                               distal_length=distal_length)
+    return tuple(v * MM for v in layout.bounding_box([paths], margin))
 
 
 def plot_finger_sequence(poses: list[dict], p: np.ndarray, *, ax=None, distal_length=None, limits=None):
@@ -364,14 +364,15 @@ def animate_grasp(run, p: np.ndarray, path: Path, *, distal_length=None, frames=
     rho0, rho, l_q = _col(run, "rho0"), _col(run, "rho"), _col(run, "l_q")
     state = _col(run, "contact_state").astype(int)
 
-    def joints(k):
-        return layout.joint_positions(th_p[k], th_1[k], p, distal_length=distal_length,
-                                      l_q=l_q[k] if l_q[k] > 0 else None)
+    paths = layout.joint_paths(th_p[rows], th_1[rows], p, distal_length=distal_length, l_q=l_q[rows])
+
+    def joints(frame):
+        return {name: xy[frame] for name, xy in paths.items()}
 
     limits = finger_limits(run, p, distal_length)
     fig = plt.figure(figsize=(4.0, 4.4))
     ax = fig.add_axes((0.15, 0.1, 0.8, 0.78))
-    art = FingerArtists(ax, joints(rows[0]), labels=False)
+    art = FingerArtists(ax, joints(0), labels=False)
     ax.set_xlim(limits[0], limits[1])
     ax.set_ylim(limits[2], limits[3])
     title = ax.set_title("", fontsize=9)
@@ -381,8 +382,8 @@ def animate_grasp(run, p: np.ndarray, path: Path, *, distal_length=None, frames=
     # re-parsed on each frame is the slowest part of a frame.
     writer = PillowWriter(fps=fps)
     with writer.saving(fig, str(path), dpi):
-        for k in rows:
-            art.update(joints(k))
+        for frame, k in enumerate(rows):
+            art.update(joints(frame))
             title.set_text(f"ρ0 = {rho0[k] * MM:.2f} mm, ρ = {rho[k] * MM:.2f} mm\n{STATE_NAMES[state[k]]}")
             writer.grab_frame()
     plt.close(fig)
