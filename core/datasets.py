@@ -496,8 +496,8 @@ class _JsonTemplate:
     """A JSON document with slots, filled once per message.
 
     Built from a document whose slot leaves are the strings ``"@name@"``
-    (``slot(name)``); ``fill`` puts JSON literals (``literals``) in the slots in
-    order of appearance. Writing 10^4-10^5 messages this way is several times
+    (``slot(name)``); ``fill`` puts JSON literals (``literal_columns``) in the slots
+    in order of appearance. Writing 10^4-10^5 messages this way is several times
     faster than ``json.dumps`` per message, and gives the same text.
     """
 
@@ -508,10 +508,10 @@ class _JsonTemplate:
         self.names = self._SLOT.findall(text)
         self.text = self._SLOT.sub("%s", text)
 
-    def messages(self, literal_columns: dict[str, list[str]]):
-        """One message (bytes) per row of ``literal_columns`` (slot name -> literals)."""
-        for values in zip(*(literal_columns[n] for n in self.names)):
-            yield (self.text % values).encode()
+    def messages(self, literal_columns: dict[str, list[str]]) -> list[bytes]:
+        """One message per row of ``literal_columns`` (slot name -> literals)."""
+        text = self.text
+        return [(text % values).encode() for values in zip(*(literal_columns[n] for n in self.names))]
 
 
 def slot(name: str) -> str:
@@ -521,41 +521,61 @@ def slot(name: str) -> str:
 
 def literals(values: np.ndarray) -> list[str]:
     """JSON literals of an array: booleans, integers, floats (NaN and inf as null)."""
-    values = np.asarray(values)
-    if values.dtype.kind == "b":
-        return ["true" if v else "false" for v in values.tolist()]
-    if values.dtype.kind in "iu":
-        return [str(v) for v in values.tolist()]
-    return [repr(v) if math.isfinite(v) else "null" for v in values.tolist()]
+    return literal_columns({"values": values})["values"]
 
 
-def _state_messages(columns: dict[str, np.ndarray], rows: np.ndarray):
-    """``finger.State`` messages of the selected rows (positions in ``columns``): every
-    column of the table."""
-    template = _JsonTemplate({name: slot(name) for name in columns})
-    return template.messages({n: literals(np.asarray(columns[n])[rows]) for n in columns})
+def literal_columns(columns: dict[str, np.ndarray]) -> dict[str, list[str]]:
+    """``literals`` of several arrays (name -> array), each distinct float formatted once:
+    Python's shortest round-trip ``repr`` is most of the cost of writing a message, and
+    many of a frame's numbers recur (constant points, zero forces before contact, the
+    columns the state and stiffness messages share). Floats are told apart by their
+    bits, so 0.0 and -0.0 keep their own literals."""
+    out, floats = {}, {}
+    for name, values in columns.items():
+        values = np.asarray(values)
+        if values.dtype.kind == "b":
+            out[name] = ["true" if v else "false" for v in values.tolist()]
+        elif values.dtype.kind in "iu":
+            out[name] = [str(v) for v in values.tolist()]
+        else:
+            floats[name] = np.ascontiguousarray(values, dtype=np.float64)
+    if floats:
+        every = np.concatenate(list(floats.values()))
+        bits, where = np.unique(every.view(np.int64), return_inverse=True)
+        distinct = bits.view(np.float64)
+        text = np.array([repr(v) for v in distinct.tolist()], dtype=object)
+        text[~np.isfinite(distinct)] = "null"
+        start = 0
+        for name, values in floats.items():
+            out[name] = text[where[start:start + values.size]].tolist()
+            start += values.size
+    return {name: out[name] for name in columns}
 
 
 def _matrix_slots(name: str) -> list:
     return [[slot(f"{name}_00"), slot(f"{name}_01")], [slot(f"{name}_10"), slot(f"{name}_11")]]
 
 
-def _stiffness_messages(columns, terms: np.ndarray, rows: np.ndarray):
-    """``finger.Stiffness`` messages of the selected rows (positions in ``columns``);
-    ``terms`` is ``stiffness_terms_rows`` of those rows, (n, 5, 2, 2) [N*m/rad]."""
+def state_document(names) -> dict:
+    """The ``finger.State`` message of one row, a slot per column ``names``."""
+    return {name: slot(name) for name in names}
+
+
+def stiffness_document() -> dict:
+    """The ``finger.Stiffness`` message of one row, with slots ``step_index``, ``rho0``,
+    ``T_p``, ``T_1`` (the table's columns) and ``<term>_<i><j>`` for each matrix."""
     doc = {"step_index": slot("step_index"), "rho0": slot("rho0")}
     doc.update({name: _matrix_slots(name) for name in (*STIFFNESS_TERMS, "K_M")})
     doc["T"] = [slot("T_p"), slot("T_1")]
+    return doc
+
+
+def stiffness_values(terms: np.ndarray) -> dict[str, np.ndarray]:
+    """The matrix slots of ``stiffness_document`` from ``stiffness_terms_rows`` of the
+    rows, (n, 5, 2, 2) [N*m/rad]: each term and their sum K_M."""
     mats = dict(zip(STIFFNESS_TERMS, np.moveaxis(terms, 1, 0)))
     mats["K_M"] = terms.sum(axis=1)
-    values = {"step_index": literals(columns["step_index"][rows]),
-              "rho0": literals(columns["rho0"][rows]),
-              "T_p": literals(columns["T_p"][rows]), "T_1": literals(columns["T_1"][rows])}
-    for name, m in mats.items():
-        for i in range(2):
-            for j in range(2):
-                values[f"{name}_{i}{j}"] = literals(m[:, i, j])
-    return _JsonTemplate(doc).messages(values)
+    return {f"{name}_{i}{j}": m[:, i, j] for name, m in mats.items() for i in range(2) for j in range(2)}
 
 
 # Scene colours (r, g, b, a).
@@ -620,24 +640,22 @@ def scene_document() -> dict:
 def scene_points(columns, p: np.ndarray, rows: np.ndarray, distal_length: float) -> dict:
     """Positions [m] of every drawn point at the selected rows: name -> (n, 2).
 
-    From ``core.model.layout.joint_positions`` (reading R12, docs/reading.md); x_q
+    From ``core.model.layout.joint_paths`` (reading R12, docs/reading.md); x_q
     uses the row's frozen l_q once the second contact is established.
     """
-    from core.model.layout import joint_positions
+    from core.model.layout import joint_paths
 
-    th_p, th_1, l_q = columns["theta_p"][rows], columns["theta_1"][rows], columns["l_q"][rows]
-    frames = [joint_positions(float(a), float(b), p, distal_length=distal_length,
-                              l_q=float(c) if c > 0 else None)
-              for a, b, c in zip(th_p, th_1, l_q)]
-    return {name: np.array([f[name] for f in frames]).reshape(-1, 2) for name in frames[0]}
+    return joint_paths(columns["theta_p"][rows], columns["theta_1"][rows], p,
+                       distal_length=distal_length, l_q=columns["l_q"][rows])
 
 
-def _scene_messages(columns, p: np.ndarray, rows: np.ndarray, period: int, distal_length: float):
-    """``foxglove.SceneUpdate`` messages of the selected rows (positions in ``columns``)."""
-    points = scene_points(columns, p, rows, distal_length)
+def scene_values(columns, points: dict, rows: np.ndarray, period: int) -> dict:
+    """The slots of ``scene_document`` at the selected rows (positions in ``columns``):
+    the points' coordinates (``scene_points`` of those rows), the contact markers'
+    colours, the label and the time stamp; numbers as arrays, the rest as JSON text."""
     values = {}
     for name, xy in points.items():
-        values[f"x_{name}"], values[f"y_{name}"] = literals(xy[:, 0]), literals(xy[:, 1])
+        values[f"x_{name}"], values[f"y_{name}"] = xy[:, 0], xy[:, 1]
     state = columns["contact_state"][rows]
     colors = {True: json.dumps(_color(_TOUCH)), False: json.dumps(_color(_OPEN))}
     for name, _, _, needs in _MARKERS:
@@ -646,12 +664,89 @@ def _scene_messages(columns, p: np.ndarray, rows: np.ndarray, period: int, dista
     values["label"] = [json.dumps(f"rho0 = {r * 1e3:.4f} mm, {_STATE_NAMES.get(s, s)}")
                        for r, s in zip(columns["rho0"][rows].tolist(), state.tolist())]
     stamps = columns["step_index"][rows] * period
-    values["sec"] = literals(stamps // 1_000_000_000)
-    values["nsec"] = literals(stamps % 1_000_000_000)
-    return _JsonTemplate(scene_document()).messages(values)
+    values["sec"], values["nsec"] = stamps // 1_000_000_000, stamps % 1_000_000_000
+    return values
 
 
 MCAP_BLOCK = 500  # frames whose messages are built at once
+
+
+def frame_messages(columns, terms: np.ndarray, p: np.ndarray, rows: np.ndarray, period: int,
+                   distal_length: float) -> dict[str, list[bytes]]:
+    """The messages of the selected rows (positions in ``columns``), topic -> one per
+    row: ``finger.State`` (every column), ``finger.Stiffness`` (``terms``:
+    ``stiffness_terms_rows`` of those rows) and ``foxglove.SceneUpdate``. The three
+    share one pass of ``literal_columns``."""
+    scene = scene_values(columns, scene_points(columns, p, rows, distal_length), rows, period)
+    numbers = {name: np.asarray(values)[rows] for name, values in columns.items()}
+    numbers.update(stiffness_values(terms))
+    numbers.update({k: v for k, v in scene.items() if isinstance(v, np.ndarray)})
+    text = literal_columns(numbers)
+    text.update({k: v for k, v in scene.items() if not isinstance(v, np.ndarray)})
+    return {TOPIC_STATE: _JsonTemplate(state_document(columns)).messages(text),
+            TOPIC_STIFFNESS: _JsonTemplate(stiffness_document()).messages(text),
+            TOPIC_SCENE: _JsonTemplate(scene_document()).messages(text)}
+
+
+#: Frames from which a recording's messages are built by worker processes.
+PARALLEL_FRAMES = 4 * MCAP_BLOCK
+
+
+def mcap_workers(frames: int) -> int:
+    """How many processes build the messages of a recording of ``frames`` frames: one
+    per CPU this process may use (at most 2), for long recordings where forking is
+    available; otherwise 1 (this process)."""
+    import multiprocessing
+    import os
+
+    if frames < PARALLEL_FRAMES or "fork" not in multiprocessing.get_all_start_methods():
+        return 1
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    return max(1, min(2, cpus))
+
+
+_JOB = None  # the _MessageJob a forked worker builds blocks of (inherited, never pickled)
+
+
+def _worker_block(start: int):
+    return _JOB.block(start)
+
+
+@dataclass
+class _MessageJob:
+    """The messages of a recording's frames, block by block (``frame_messages``)."""
+
+    columns: dict
+    terms: np.ndarray
+    p: np.ndarray
+    period: int
+    distal_length: float
+
+    def block(self, start: int) -> tuple[np.ndarray, dict[str, list[bytes]]]:
+        rows = np.arange(start, min(start + MCAP_BLOCK, self.columns["step_index"].size))
+        return rows, frame_messages(self.columns, self.terms[rows], self.p, rows, self.period,
+                                    self.distal_length)
+
+    def blocks(self, workers: int | None = None):
+        """(rows, messages) of every block in order; built by ``workers`` forked
+        processes (default ``mcap_workers``) when more than one, which inherit the
+        columns instead of receiving them."""
+        global _JOB
+        frames = self.columns["step_index"].size
+        starts = range(0, frames, MCAP_BLOCK)
+        workers = mcap_workers(frames) if workers is None else workers
+        if workers <= 1:
+            yield from map(self.block, starts)
+            return
+        import multiprocessing
+
+        _JOB = self
+        try:
+            with multiprocessing.get_context("fork").Pool(workers) as pool:
+                _JOB = None  # the workers hold their copy; this process needs none
+                yield from pool.imap(_worker_block, starts)
+        finally:
+            _JOB = None
 
 
 @dataclass
@@ -680,17 +775,18 @@ def mcap_frames(sweep, reference=None) -> Frames:
 
 def write_mcap(path: str | Path, frames: Frames, p: np.ndarray, *, config_yaml: str,
                config_text: str, config_name: str, provenance: dict, distal_length: float,
-               tool: str, diagnostics: dict | None = None) -> dict:
+               tool: str, diagnostics: dict | None = None, workers: int | None = None) -> dict:
     """Write one run as an MCAP recording at ``path``.
 
     ``frames`` are the run's recorded rows (``mcap_frames``), from whose sweep rows
     the stiffness terms are evaluated; ``p`` the design vector; ``distal_length``
     the drawn second phalanx [m]; ``diagnostics`` (a KSM run's, JSON-able) joins the
-    ``finger`` metadata record. Returns what was recorded: message counts per topic,
-    the stride and the log period [ns].
+    ``finger`` metadata record; ``workers`` the processes building the messages of a
+    long recording (default ``mcap_workers``; the file is the same for any number).
+    Returns what was recorded: message counts per topic, the stride and the log
+    period [ns].
     """
-    from mcap.writer import CompressionType, Writer
-
+    from core.mcap_writer import BatchWriter
     from core.model.points import stiffness_terms_rows
 
     columns, n = frames.columns, frames.rows
@@ -700,7 +796,7 @@ def write_mcap(path: str | Path, frames: Frames, p: np.ndarray, *, config_yaml: 
     info = {"stride": frames.stride, "log_period_ns": period, "rows": n, "frames": int(index.size),
             "topics": [TOPIC_STATE, TOPIC_STIFFNESS, TOPIC_SCENE]}
     with open(path, "wb") as f:
-        writer = Writer(f, compression=CompressionType.ZSTD)
+        writer = BatchWriter(f)
         writer.start(profile="", library=tool)
         channels = {}
         for topic, name, schema in ((TOPIC_STATE, "finger.State", state_schema(list(columns))),
@@ -711,18 +807,12 @@ def write_mcap(path: str | Path, frames: Frames, p: np.ndarray, *, config_yaml: 
             channels[topic] = writer.register_channel(
                 topic=topic, message_encoding="json", schema_id=sid,
                 metadata={"stride": str(frames.stride), "log_period_ns": str(period)})
-        # Frames go out in blocks, all three topics per block: the JSON literals of
-        # one block are alive at a time, so memory is bounded by the block, not the run.
-        for start in range(0, index.size, MCAP_BLOCK):
-            block = np.arange(start, min(start + MCAP_BLOCK, index.size))
-            streams = ((TOPIC_STATE, _state_messages(columns, block)),
-                       (TOPIC_STIFFNESS, _stiffness_messages(columns, terms[block], block)),
-                       (TOPIC_SCENE, _scene_messages(columns, p, block, period, distal_length)))
-            for topic, messages in streams:
-                for i, data in zip(index[block].tolist(), messages):
-                    t = i * period
-                    writer.add_message(channel_id=channels[topic], log_time=t, publish_time=t,
-                                       data=data, sequence=i)
+        # Frames go out in blocks, all three topics per block: the messages of a few blocks
+        # are alive at a time, so memory is bounded by the blocks, not the run.
+        job = _MessageJob(columns, terms, p, period, distal_length)
+        for block, messages in job.blocks(workers):
+            for topic, data in messages.items():
+                writer.add_messages(channels[topic], index[block] * period, index[block], data)
         record = {"config": config_yaml, "provenance": json.dumps(provenance, sort_keys=True),
                   "recording": json.dumps(info, sort_keys=True)}
         if diagnostics is not None:
