@@ -693,16 +693,11 @@ PARALLEL_FRAMES = 4 * MCAP_BLOCK
 
 
 def mcap_workers(frames: int) -> int:
-    """How many processes build the messages of a recording of ``frames`` frames: one
-    per CPU this process may use (at most 2), for long recordings where forking is
-    available; otherwise 1 (this process)."""
-    import multiprocessing
-    import os
+    """How many processes build the messages of a recording of ``frames`` frames:
+    ``core.processes.fork_workers`` for long recordings, else 1 (this process)."""
+    from core.processes import fork_workers
 
-    if frames < PARALLEL_FRAMES or "fork" not in multiprocessing.get_all_start_methods():
-        return 1
-    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-    return max(1, min(2, cpus))
+    return 1 if frames < PARALLEL_FRAMES else fork_workers()
 
 
 _JOB = None  # the _MessageJob a forked worker builds blocks of (inherited, never pickled)
@@ -738,11 +733,11 @@ class _MessageJob:
         if workers <= 1:
             yield from map(self.block, starts)
             return
-        import multiprocessing
+        from core.processes import fork_context
 
         _JOB = self
         try:
-            with multiprocessing.get_context("fork").Pool(workers) as pool:
+            with fork_context().Pool(workers) as pool:
                 _JOB = None  # the workers hold their copy; this process needs none
                 yield from pool.imap(_worker_block, starts)
         finally:

@@ -23,7 +23,7 @@ from core.config import load_config
 from core.mcap_writer import BatchWriter
 from core.model import qg2011
 from core.model.design import (
-    I_B, I_D, I_D1, I_E, I_G, I_H, I_LP, I_M, I_PHI, I_THPC, I_XPC, I_XQC, I_YPC, I_YQC,
+    I_B, I_D, I_D1, I_E, I_G, I_H, I_LP, I_M, I_THPC, I_XPC, I_XQC, I_YPC, I_YQC,
 )
 from core.model.layout import actuator_ground, joint_paths
 from tests.test_datasets import PAPER

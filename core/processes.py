@@ -1,0 +1,26 @@
+"""Work handed to forked processes: how many the machine gives a command.
+
+A forked child inherits the parent's memory (the run's arrays, the loaded kernels and
+modules) without pickling it, so a command can hand it a share of its work cheaply:
+``core.datasets`` builds a long recording's messages in two workers, the report draws
+its PDF pages and GIF in a child while it draws the PNG and SVG files. Where fork is
+not available (or one CPU is), the work runs in the command's own process.
+"""
+from __future__ import annotations
+
+import multiprocessing
+import os
+
+
+def fork_workers(most: int = 2) -> int:
+    """How many processes may share a command's work: the CPUs this process may use,
+    at most ``most``; 1 where the system cannot fork."""
+    if "fork" not in multiprocessing.get_all_start_methods():
+        return 1
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    return max(1, min(most, cpus))
+
+
+def fork_context():
+    """The multiprocessing context whose processes are forked from this one."""
+    return multiprocessing.get_context("fork")
