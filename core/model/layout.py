@@ -71,11 +71,12 @@ def _unit(angle: float) -> np.ndarray:
     return np.array([math.cos(angle), math.sin(angle)])
 
 
-def _libm(fn, values: np.ndarray) -> np.ndarray:
-    """``fn`` (a function of ``math``) of every element: the C library's result, which
-    numba's compiled kernels also get (numpy's own SIMD arccos differs from it at
-    round-off), so the points are the same floats whichever path computes them."""
-    return np.fromiter(map(fn, values.tolist()), dtype=float, count=values.size)
+def libm(fn, *arrays: np.ndarray) -> np.ndarray:
+    """``fn`` (a function of ``math``) of every element of ``arrays`` (1-D, same size):
+    the C library's result, which numba's compiled kernels also get (numpy's own SIMD
+    arccos differs from it at round-off), so a value is the same float whichever path
+    computes it."""
+    return np.fromiter(map(fn, *(a.tolist() for a in arrays)), dtype=float, count=arrays[0].size)
 
 
 def _acos(u: float) -> float:
@@ -84,7 +85,7 @@ def _acos(u: float) -> float:
 
 
 def _units(angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    return _libm(math.cos, angles), _libm(math.sin, angles)
+    return libm(math.cos, angles), libm(math.sin, angles)
 
 
 def actuator_ground(p: np.ndarray) -> np.ndarray:
@@ -105,10 +106,10 @@ def four_bar_rows(th_1: np.ndarray, p: np.ndarray) -> np.ndarray:
     """th_2 [rad] of Eq. (12) at every th_1 [rad]: ``qg2011.four_bar``'s arithmetic, in
     the same order, on arrays (NaN outside the four-bar workspace)."""
     a, b, c, d = p[I_A], p[I_B], p[I_C], p[I_D]
-    r = np.sqrt(a * a + d * d - 2.0 * a * d * _libm(math.cos, th_1))
+    r = np.sqrt(a * a + d * d - 2.0 * a * d * libm(math.cos, th_1))
     u_a = (r * r + a * a - d * d) / (2 * a * r)
     u_b = (b * b + r * r - c * c) / (2 * b * r)
-    return _libm(_acos, u_a) + _libm(_acos, u_b)
+    return libm(_acos, u_a) + libm(_acos, u_b)
 
 
 def joint_paths(th_p, th_1, p: np.ndarray, *, distal_length: float | None = None,

@@ -9,6 +9,7 @@ mm, angles in rad (as the paper prints them), forces in N.
 from __future__ import annotations
 
 import itertools
+import math
 from pathlib import Path
 
 import matplotlib
@@ -21,8 +22,10 @@ import numpy as np  # noqa: E402
 from matplotlib.animation import PillowWriter  # noqa: E402
 
 from core.model import layout  # noqa: E402
-from core.model.design import I_THPC  # noqa: E402
-from core.model.qg2011 import second_contact_angle, state_of_angles  # noqa: E402
+from core.model.design import I_M, I_THPC, I_XQC, I_YQC  # noqa: E402
+from core.model.qg2011 import (  # noqa: E402
+    BOTH_CONTACTS, FIRST_CONTACT, NO_CONTACT, second_contact_angle,
+)
 
 MM = 1e3  # m -> mm for display
 #: Fill of each contact state (Fig. 5's white / pale grey / dark grey).
@@ -111,8 +114,17 @@ def plot_fig4(run, *, ax=None, title=None):
 def contact_state_map(th_p: np.ndarray, th_q: np.ndarray, p: np.ndarray) -> np.ndarray:
     """Contact state (0, 1, 2) at each (th_p, th_q) [rad]: the model's own rule of
     Sect. 3.3.1 (first contact where th_p >= th_pc, both where also th_q >= th_qc(th_p),
-    reading R4), ``core.model.qg2011.state_of_angles``."""
-    return np.vectorize(state_of_angles, excluded={2})(th_p, th_q, p)
+    reading R4), ``core.model.qg2011.state_of_angles``'s arithmetic on whole arrays."""
+    th_p, th_q = np.broadcast_arrays(np.asarray(th_p, dtype=float), np.asarray(th_q, dtype=float))
+    a, q = th_p.ravel(), th_q.ravel()
+    m = p[I_M]
+    th_qc = layout.libm(math.atan2, p[I_YQC] - m * layout.libm(math.sin, a),
+                        p[I_XQC] - m * layout.libm(math.cos, a)) - a  # qg2011.second_contact_angle
+    x = q - th_qc
+    e_q = layout.libm(math.atan2, layout.libm(math.sin, x), layout.libm(math.cos, x))  # wrap_angle
+    state = np.where((e_q < 0.0) | (e_q > 0.5 * math.pi), FIRST_CONTACT, BOTH_CONTACTS)
+    state[a - p[I_THPC] < 0.0] = NO_CONTACT
+    return state.reshape(th_p.shape)
 
 
 def _contact_plane(ax, runs: dict, p: np.ndarray, xlim, ylim, resolution: int) -> None:
