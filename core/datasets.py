@@ -733,15 +733,19 @@ class _MessageJob:
         if workers <= 1:
             yield from map(self.block, starts)
             return
-        from core.processes import fork_context
+        from core.processes import fork_context, quiet_child
 
         _JOB = self
         try:
-            with fork_context().Pool(workers) as pool:
-                _JOB = None  # the workers hold their copy; this process needs none
-                yield from pool.imap(_worker_block, starts)
+            pool = fork_context().Pool(workers, initializer=quiet_child)
         finally:
-            _JOB = None
+            _JOB = None  # the workers hold their copy; this process needs none
+        try:
+            yield from pool.imap(_worker_block, starts)
+            pool.close()
+            pool.join()
+        finally:
+            pool.terminate()  # this process failed or was interrupted: the workers go too
 
 
 @dataclass

@@ -24,3 +24,16 @@ def fork_workers(most: int = 2) -> int:
 def fork_context():
     """The multiprocessing context whose processes are forked from this one."""
     return multiprocessing.get_context("fork")
+
+
+def quiet_child() -> None:
+    """Signal handling of a forked worker: SIGTERM ends it at once (its parent ends it
+    that way when the parent fails or is interrupted), and SIGINT, which the terminal
+    sends the whole process group, is left to the parent, which cleans up and ends it.
+    The command's own handlers, inherited by the fork, would raise in it instead."""
+    import signal
+
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if hasattr(signal, "SIGHUP"):
+        signal.signal(signal.SIGHUP, signal.SIG_DFL)

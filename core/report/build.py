@@ -109,9 +109,14 @@ def write_pdf(makers: dict, path: Path) -> None:
             F.close(fig)
 
 
-def write_pdf_and_gif(makers: dict, data: ReportData, folder: Path) -> None:
-    """``figures.pdf`` (``write_pdf``) and ``grasp.gif`` in ``folder``."""
+def write_pdf_and_gif(makers: dict, data: ReportData, folder: Path, child: bool = False) -> None:
+    """``figures.pdf`` (``write_pdf``) and ``grasp.gif`` in ``folder``; ``child``: in a
+    forked process (``core.processes.quiet_child``)."""
+    from core.processes import quiet_child
     from core.report import figures as F
+
+    if child:
+        quiet_child()
 
     write_pdf(makers, folder / "figures.pdf")
     name = data.figure_mechanism
@@ -131,7 +136,7 @@ def make_figures(data: ReportData, folder: Path, progress: Progress | None = Non
     makers = figure_makers(data)
     child = None
     if fork_workers() > 1:
-        child = fork_context().Process(target=write_pdf_and_gif, args=(makers, data, folder),
+        child = fork_context().Process(target=write_pdf_and_gif, args=(makers, data, folder, True),
                                        name="finger-report-pdf-gif")
         child.start()
     try:
