@@ -496,7 +496,7 @@ class _JsonTemplate:
     """A JSON document with slots, filled once per message.
 
     Built from a document whose slot leaves are the strings ``"@name@"``
-    (``slot(name)``); ``fill`` puts JSON literals (``literal_columns``) in the slots
+    (``slot(name)``); ``messages`` puts JSON literals (``literal_columns``) in the slots
     in order of appearance. Writing 10^4-10^5 messages this way is several times
     faster than ``json.dumps`` per message, and gives the same text.
     """
@@ -676,7 +676,8 @@ def frame_messages(columns, terms: np.ndarray, p: np.ndarray, rows: np.ndarray, 
     """The messages of the selected rows (positions in ``columns``), topic -> one per
     row: ``finger.State`` (every column), ``finger.Stiffness`` (``terms``:
     ``stiffness_terms_rows`` of those rows) and ``foxglove.SceneUpdate``. The three
-    share one pass of ``literal_columns``."""
+    share one pass of ``literal_columns``, so their slot names are one namespace: the
+    table's columns, ``<term>_<i><j>`` and the scene's ``x_<point>``, ``y_<point>``."""
     scene = scene_values(columns, scene_points(columns, p, rows, distal_length), rows, period)
     numbers = {name: np.asarray(values)[rows] for name, values in columns.items()}
     numbers.update(stiffness_values(terms))
