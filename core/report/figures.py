@@ -9,6 +9,7 @@ mm, angles in rad (as the paper prints them), forces in N.
 from __future__ import annotations
 
 import itertools
+import math
 from pathlib import Path
 
 import matplotlib
@@ -21,8 +22,10 @@ import numpy as np  # noqa: E402
 from matplotlib.animation import PillowWriter  # noqa: E402
 
 from core.model import layout  # noqa: E402
-from core.model.design import I_THPC  # noqa: E402
-from core.model.qg2011 import second_contact_angle, state_of_angles  # noqa: E402
+from core.model.design import I_M, I_THPC, I_XQC, I_YQC  # noqa: E402
+from core.model.qg2011 import (  # noqa: E402
+    BOTH_CONTACTS, FIRST_CONTACT, NO_CONTACT, second_contact_angle,
+)
 
 MM = 1e3  # m -> mm for display
 #: Fill of each contact state (Fig. 5's white / pale grey / dark grey).
@@ -111,8 +114,17 @@ def plot_fig4(run, *, ax=None, title=None):
 def contact_state_map(th_p: np.ndarray, th_q: np.ndarray, p: np.ndarray) -> np.ndarray:
     """Contact state (0, 1, 2) at each (th_p, th_q) [rad]: the model's own rule of
     Sect. 3.3.1 (first contact where th_p >= th_pc, both where also th_q >= th_qc(th_p),
-    reading R4), ``core.model.qg2011.state_of_angles``."""
-    return np.vectorize(state_of_angles, excluded={2})(th_p, th_q, p)
+    reading R4), ``core.model.qg2011.state_of_angles``'s arithmetic on whole arrays."""
+    th_p, th_q = np.broadcast_arrays(np.asarray(th_p, dtype=float), np.asarray(th_q, dtype=float))
+    a, q = th_p.ravel(), th_q.ravel()
+    m = p[I_M]
+    th_qc = layout.libm(math.atan2, p[I_YQC] - m * layout.libm(math.sin, a),
+                        p[I_XQC] - m * layout.libm(math.cos, a)) - a  # qg2011.second_contact_angle
+    x = q - th_qc
+    e_q = layout.libm(math.atan2, layout.libm(math.sin, x), layout.libm(math.cos, x))  # wrap_angle
+    state = np.where((e_q < 0.0) | (e_q > 0.5 * math.pi), FIRST_CONTACT, BOTH_CONTACTS)
+    state[a - p[I_THPC] < 0.0] = NO_CONTACT
+    return state.reshape(th_p.shape)
 
 
 def _contact_plane(ax, runs: dict, p: np.ndarray, xlim, ylim, resolution: int) -> None:
@@ -327,9 +339,9 @@ def plot_finger(th_p: float, th_1: float, p: np.ndarray, *, ax=None, l_q=None,
 
 def finger_limits(run, p: np.ndarray, distal_length=None, margin=0.004):
     """Axis limits (x0, x1, y0, y1) [mm] enclosing the finger at every row of ``run``."""
-    frames = [layout.joint_positions(a, b, p, distal_length=distal_length)
-              for a, b in zip(_col(run, "theta_p"), _col(run, "theta_1"))]
-    return tuple(v * MM for v in layout.bounding_box(frames, margin))
+    paths = layout.joint_paths(_col(run, "theta_p"), _col(run, "theta_1"), p,
+                               distal_length=distal_length)
+    return tuple(v * MM for v in layout.bounding_box([paths], margin))
 
 
 def plot_finger_sequence(poses: list[dict], p: np.ndarray, *, ax=None, distal_length=None, limits=None):
@@ -364,14 +376,15 @@ def animate_grasp(run, p: np.ndarray, path: Path, *, distal_length=None, frames=
     rho0, rho, l_q = _col(run, "rho0"), _col(run, "rho"), _col(run, "l_q")
     state = _col(run, "contact_state").astype(int)
 
-    def joints(k):
-        return layout.joint_positions(th_p[k], th_1[k], p, distal_length=distal_length,
-                                      l_q=l_q[k] if l_q[k] > 0 else None)
+    paths = layout.joint_paths(th_p[rows], th_1[rows], p, distal_length=distal_length, l_q=l_q[rows])
+
+    def joints(frame):
+        return {name: xy[frame] for name, xy in paths.items()}
 
     limits = finger_limits(run, p, distal_length)
     fig = plt.figure(figsize=(4.0, 4.4))
     ax = fig.add_axes((0.15, 0.1, 0.8, 0.78))
-    art = FingerArtists(ax, joints(rows[0]), labels=False)
+    art = FingerArtists(ax, joints(0), labels=False)
     ax.set_xlim(limits[0], limits[1])
     ax.set_ylim(limits[2], limits[3])
     title = ax.set_title("", fontsize=9)
@@ -381,8 +394,8 @@ def animate_grasp(run, p: np.ndarray, path: Path, *, distal_length=None, frames=
     # re-parsed on each frame is the slowest part of a frame.
     writer = PillowWriter(fps=fps)
     with writer.saving(fig, str(path), dpi):
-        for k in rows:
-            art.update(joints(k))
+        for frame, k in enumerate(rows):
+            art.update(joints(frame))
             title.set_text(f"ρ0 = {rho0[k] * MM:.2f} mm, ρ = {rho[k] * MM:.2f} mm\n{STATE_NAMES[state[k]]}")
             writer.grab_frame()
     plt.close(fig)
