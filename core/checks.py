@@ -100,15 +100,15 @@ def check_config(config: StudyConfig, mechanisms=None) -> list[MechanismCheck]:
 
 
 def check_workers(mechanisms: int) -> int:
-    """Processes that share a check of ``mechanisms``: one per core available when the
-    kernels run uncompiled and the system can fork, else one (compiled, a trial sweep
-    takes about a millisecond)."""
+    """Processes that share a check of ``mechanisms``: ``core.processes.fork_workers``
+    (one per core available, where the system can fork) when the kernels run
+    uncompiled, else one (compiled, a trial sweep takes about a millisecond)."""
     from core import kernels
+    from core.processes import fork_workers
 
-    if mechanisms < 2 or kernels.mode() != "python" or not hasattr(os, "fork"):
+    if mechanisms < 2 or kernels.mode() != "python":
         return 1
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    return max(1, min(mechanisms, cores or 1))
+    return fork_workers(most=mechanisms)
 
 
 class _ForkedChecks:
@@ -134,8 +134,11 @@ class _ForkedChecks:
 def _child_checks(config: StudyConfig, names: list[str], write: int) -> None:
     """The forked child: its checks, pickled to ``write``; it ends here, whatever happens
     (``os._exit``: none of the parent's exit handlers or buffers run twice)."""
+    from core.processes import quiet_child
+
     status = 1
     try:
+        quiet_child()
         found = {}
         for name in names:
             check = check_mechanism(config, name)
