@@ -33,6 +33,7 @@ from .design import I_TH10, I_THP0, N_PARAMS
 from .jit import get_num_threads, njit, prange
 from .mechanism import NO_CONTACT, fill_kinematics, fill_springs, new_workspace
 from .statics import borrowed
+from .workspace import W_RHO
 
 MAX_STEP = 0.5e-3  # [m] largest rho0 step of ``ksm_points``' approach from the open finger
 
@@ -107,7 +108,7 @@ def _approach_grid(p, rho0, max_step):
     fill_springs(p, NO_CONTACT, ws)
     if not fill_kinematics(p[I_THP0], p[I_TH10], p, 0.0, ws):
         return np.empty(0)
-    rho_rest = ws[3][0]
+    rho_rest = ws[W_RHO][0]
     n = max(1, int(math.ceil(abs(rho0 - rho_rest) / max_step)))
     grid = rho_rest + (rho0 - rho_rest) * (np.arange(1, n + 1) / n)
     grid[n - 1] = rho0

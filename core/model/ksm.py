@@ -30,6 +30,7 @@ from .mechanism import (
 )
 from .statics import borrowed, residual_into
 from .stiffness import stiffness_into, transmission_from_stiffness, transmission_from_workspace
+from .workspace import K_M, VEC_GUESS, VEC_SUBSTEP, VEC_T, VEC_TRIAL, W_KTERMS, W_RHO, W_VEC
 
 OK, NOT_CONVERGED, OUT_OF_WORKSPACE = 0, 1, 2
 RESIDUAL_TOL = 1e-10  # |S|_inf relative to the torque scale k_rho * rho0 * l
@@ -70,7 +71,7 @@ def newton(psi, rho0, p, l_q, ws, S):
         return OUT_OF_WORKSPACE, 0, math.inf
     residual_into(psi, rho0, ws, S)
     norm = _max_abs(S)
-    trial = ws[19][0]  # W_VEC row 0
+    trial = ws[W_VEC][VEC_TRIAL]
     for it in range(MAX_NEWTON):
         if norm <= tol:
             return OK, it, norm
@@ -116,7 +117,7 @@ def polish(psi, rho0, p, l_q, ws, S):
     det = K[0, 0] * K[1, 1] - K[0, 1] * K[1, 0]
     if det == 0.0 or not math.isfinite(det):
         return
-    trial = ws[19][0]  # W_VEC row 0
+    trial = ws[W_VEC][VEC_TRIAL]
     trial[0] = psi[0] - (K[1, 1] * S[0] - K[0, 1] * S[1]) / det
     trial[1] = psi[1] - (K[0, 0] * S[1] - K[1, 0] * S[0]) / det
     if fill_kinematics(trial[0], trial[1], p, l_q, ws):
@@ -158,9 +159,9 @@ def _predict(psi_from, rho0_from, rho0_to, p, l_q, ws, out, ready):
         return
     if ready == EMPTY and not fill_kinematics(psi_from[0], psi_from[1], p, l_q, ws):
         return
-    T = ws[19][1]  # W_VEC row 1
+    T = ws[W_VEC][VEC_T]
     if ready == KINEMATICS_AND_K:
-        transmission_from_stiffness(ws[18][5], ws, T)  # W_KTERMS: K_M is term 5
+        transmission_from_stiffness(ws[W_KTERMS][K_M], ws, T)
     else:
         transmission_from_workspace(rho0_from, ws, T)
     if math.isfinite(T[0]) and math.isfinite(T[1]):
@@ -192,7 +193,7 @@ def _solve_from(psi_from, rho0_from, rho0_to, p, l_q, ws, S, psi_out, ready):
     """``solve_from``; ``ready``: what ``ws`` holds at psi_from (EMPTY, KINEMATICS or
     KINEMATICS_AND_K). Returns (status, iterations, |S|, what ``ws`` holds at psi_out)."""
     psi_from, p, ws, S, psi_out = borrowed(psi_from), borrowed(p), borrowed(ws), borrowed(S), borrowed(psi_out)
-    tmp, cur = ws[19][2], ws[19][3]  # W_VEC rows 2, 3
+    tmp, cur = ws[W_VEC][VEC_GUESS], ws[W_VEC][VEC_SUBSTEP]
     total = 0
     for guess_kind in range(2):
         if guess_kind == 0:
@@ -314,7 +315,7 @@ def _sweep(rho0s, p, psi_start, state0, l_q0, exact, out, ws, vecs):
         return 0, OUT_OF_WORKSPACE, 0, rho0s[0]
     # Start from the equilibrium at the unloaded actuator length rho(psi_start),
     # then continue in rho0 to the first grid point.
-    prev_rho0 = ws[3][0]
+    prev_rho0 = ws[W_RHO][0]
     status, it, _ = newton(prev, prev_rho0, p, l_q, ws, S)
     if status != OK:
         prev[0], prev[1] = psi_start[0], psi_start[1]

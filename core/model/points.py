@@ -13,10 +13,11 @@ from .jit import njit
 
 from .design import I_KRHO
 from .ksm import C_LQ, C_RHO0, C_STATE, C_TH1, C_THP
-from .mechanism import event_values, fill_kinematics, fill_springs, new_workspace
+from .mechanism import N_PSI, event_values, fill_kinematics, fill_springs, new_workspace
 from .qg2011 import distal_angle, second_contact_angle
 from .statics import borrowed, ejection_normal_forces_into, local_contact_forces, residual_into
 from .stiffness import stiffness_terms_into, transmission_from_stiffness
+from .workspace import K_M, W_LAM, W_RHO, W_X
 
 # name -> unit, in column order of ``evaluate``'s output.
 DERIVED_COLUMNS = {
@@ -54,7 +55,7 @@ def _evaluate(rows, p, out, ws, vecs):
         fill_springs(p, state, ws)
         if not fill_kinematics(psi[0], psi[1], p, l_q, ws):
             continue
-        lam, rho, x = ws[0], ws[3], ws[6]
+        lam, rho, x = ws[W_LAM], ws[W_RHO], ws[W_X]
         o = out[r]
         o[0], o[1], o[2], o[3] = rho[0], lam[0], lam[1], lam[2]
         o[4] = distal_angle(lam[0], p)
@@ -71,7 +72,7 @@ def _evaluate(rows, p, out, ws, vecs):
         o[17], o[18] = event_values(psi[0], psi[1], p)
         residual_into(psi, rho0, ws, S)
         o[19], o[20] = S[0], S[1]
-        K = stiffness_terms_into(rho0, ws)[5]
+        K = stiffness_terms_into(rho0, ws)[K_M]
         o[21], o[22], o[23] = K[0, 0], K[0, 1], K[1, 1]
         transmission_from_stiffness(K, ws, T)
         o[24], o[25] = T[0], T[1]
@@ -80,7 +81,7 @@ def _evaluate(rows, p, out, ws, vecs):
 @njit(cache=True)
 def stiffness_terms_rows(rows, p):
     """(n, 5, 2, 2) array of K_psi, K_l, K_rho, K_Et, K_En [N*m/rad] for each row."""
-    out = np.full((rows.shape[0], 5, 2, 2), np.nan)
+    out = np.full((rows.shape[0], K_M, N_PSI, N_PSI), np.nan)  # the terms before their sum K_M
     _stiffness_terms_rows(rows, p, out, new_workspace())
     return out
 
@@ -95,7 +96,7 @@ def _stiffness_terms_rows(rows, p, out, ws):
         if not fill_kinematics(rows[r, C_THP], rows[r, C_TH1], p, l_q, ws):
             continue
         terms = stiffness_terms_into(rho0, ws)
-        for t in range(5):
-            for i in range(2):
-                for j in range(2):
+        for t in range(K_M):
+            for i in range(N_PSI):
+                for j in range(N_PSI):
                     out[r, t, i, j] = terms[t, i, j]

@@ -29,6 +29,10 @@ from .design import (
     I_COS_B, I_COS_GA, I_SIN_B, I_SIN_GA,
 )
 from .jit import acos, njit, sqrt
+from .workspace import (
+    W_ANCHOR, W_DFRAME, W_DG, W_DH, W_DJ, W_FRAME, W_FRAME_CS, W_G, W_H, W_J, W_KACT, W_KCON, W_KLAM,
+    W_KPSI, W_LAM, W_LAM0, W_PSI0, W_RHO, W_X, N_KTERMS, N_VEC, field_sizes,
+)
 
 N_PSI = 2  # generalized coordinates psi = (th_p, th_1)
 N_LAM = 3  # dependent four-bar joints lambda = (th_2, th_3, th_4)
@@ -38,17 +42,6 @@ N_CONTACT = 2  # contact p (first phalanx), contact q (second phalanx)
 # Contact states of Sect. 3.3.1.
 NO_CONTACT, FIRST_CONTACT, BOTH_CONTACTS = 0, 1, 2
 
-# Workspace tuple layout (see ``new_workspace``).
-W_LAM, W_G, W_DG, W_RHO, W_H, W_DH, W_X, W_J, W_DJ, W_FRAME, W_DFRAME = range(11)
-W_KPSI, W_PSI0, W_KLAM, W_LAM0, W_KACT, W_KCON, W_ANCHOR = range(11, 18)
-# Solver scratch, sized by N_PSI and N_CONTACT only: the solvers write here so
-# that a Newton iteration or a QSM step allocates nothing.
-W_KTERMS, W_VEC, W_CSYS = range(18, 21)
-# Cos and sin of each frame angle, computed by ``fill_kinematics`` anyway, so that
-# the contact terms of S, K_M and Eq. 22 do not evaluate them again.
-W_FRAME_CS = 21
-N_KTERMS = 6  # K_psi, K_l, K_rho, K_Et, K_En, K_M (stiffness.stiffness_terms_into)
-N_VEC = 5  # scratch vectors of length N_PSI (see ``new_workspace``)
 
 
 # --------------------------------------------------------------------------
@@ -464,32 +457,15 @@ def frozen_l_q(th_p, th_1, p):
 # --------------------------------------------------------------------------
 # What the general formulation needs, filled into a preallocated workspace
 # --------------------------------------------------------------------------
-_WS_SIZES = (
-    N_LAM, N_LAM * N_PSI, N_LAM * N_PSI * N_PSI, N_ACT, N_ACT * N_PSI, N_ACT * N_PSI * N_PSI,
-    N_CONTACT * 2, N_CONTACT * 2 * N_PSI, N_CONTACT * 2 * N_PSI * N_PSI, N_CONTACT, N_CONTACT * N_PSI,
-    N_PSI, N_PSI, N_LAM, N_LAM, N_ACT, N_CONTACT, N_CONTACT * 2,
-    N_KTERMS * N_PSI * N_PSI, N_VEC * N_PSI, N_CONTACT * (N_CONTACT + 1), N_CONTACT * 2,
-)
+_WS_SIZES = field_sizes(N_PSI, N_LAM, N_ACT, N_CONTACT)
 _WS_OFFSETS = tuple(sum(_WS_SIZES[:k]) for k in range(len(_WS_SIZES) + 1))
 WORKSPACE_SIZE = _WS_OFFSETS[-1]
 
 
 @njit(cache=True)
 def new_workspace():
-    """Preallocated arrays for one configuration (shapes in brackets).
-
-    lam [N_LAM], G [N_LAM, N_PSI], dG [N_LAM, N_PSI, N_PSI], rho [N_ACT],
-    H [N_ACT, N_PSI], dH [N_ACT, N_PSI, N_PSI], x [N_CONTACT, 2],
-    J [N_CONTACT, 2, N_PSI], dJ [N_CONTACT, 2, N_PSI, N_PSI], frame [N_CONTACT]
-    (angle of each contact's tangent t^i), dframe [N_CONTACT, N_PSI];
-    then the springs: k_psi, psi0 [N_PSI], k_lam, lam0 [N_LAM], k_act [N_ACT],
-    k_contact [N_CONTACT] (object stiffness, 0 when not established),
-    anchor [N_CONTACT, 2] (p_c, q_c);
-    then the solvers' scratch: K terms [N_KTERMS, N_PSI, N_PSI], vectors
-    [N_VEC, N_PSI] (Newton trial point, predictor T, continuation guess,
-    sub-step point, right-hand side of Eq. 22), and the augmented system of
-    Eq. 22 [N_CONTACT, N_CONTACT + 1]; last, frame_cs [N_CONTACT, 2] (cos and sin
-    of each frame angle).
+    """Preallocated arrays for one configuration, in the layout of ``workspace.py``
+    (its W_* names, with N_PSI, N_LAM, N_ACT, N_CONTACT of this finger).
 
     All are views of one zeroed buffer: one allocation per workspace.
     """
@@ -525,7 +501,8 @@ def fill_springs(p, state, ws):
     Torsional [N*m/rad], linear [N/m], rest angles [rad], anchors [m]. The object
     stiffness of a contact is k_c once it is established and 0 before (Sect. 3.3.1).
     """
-    k_psi, psi0, k_lam, lam0, k_act, k_con, anchor = ws[11], ws[12], ws[13], ws[14], ws[15], ws[16], ws[17]
+    k_psi, psi0, k_lam, lam0 = ws[W_KPSI], ws[W_PSI0], ws[W_KLAM], ws[W_LAM0]
+    k_act, k_con, anchor = ws[W_KACT], ws[W_KCON], ws[W_ANCHOR]
     k_psi[0], k_psi[1] = p[I_KP], p[I_K1]
     psi0[0], psi0[1] = p[I_THP0], p[I_TH10]
     k_lam[0], k_lam[1], k_lam[2] = p[I_K2], p[I_K3], p[I_K4]
@@ -546,8 +523,9 @@ def fill_kinematics(th_p, th_1, p, l_q, ws):
     """
     # Inlined, passing only the 12 kinematic arrays on: a compiled call taking
     # the whole 22-array workspace reference-counts every array it is passed.
-    return _fill_kinematics(th_p, th_1, p, l_q, ws[0], ws[1], ws[2], ws[3], ws[4], ws[5],
-                            ws[6], ws[7], ws[8], ws[9], ws[10], ws[21])
+    return _fill_kinematics(th_p, th_1, p, l_q, ws[W_LAM], ws[W_G], ws[W_DG], ws[W_RHO], ws[W_H],
+                            ws[W_DH], ws[W_X], ws[W_J], ws[W_DJ], ws[W_FRAME], ws[W_DFRAME],
+                            ws[W_FRAME_CS])
 
 
 @njit(cache=True, error_model="numpy")

@@ -21,19 +21,23 @@ import numpy as np
 
 from .jit import borrowed, njit  # noqa: F401  (borrowed: re-exported to the solvers)
 from .mechanism import fill_kinematics, fill_springs, new_workspace
+from .workspace import (
+    VEC_RHS, W_ANCHOR, W_CSYS, W_FRAME_CS, W_G, W_H, W_J, W_KACT, W_KCON, W_KLAM, W_KPSI, W_LAM,
+    W_LAM0, W_PSI0, W_RHO, W_VEC, W_X,
+)
 
 
 @njit(cache=True, inline='always')
 def contact_force(ws, i):
     """Object force on the finger at contact i, f_i = -k_i (x_i - x_ic) [N], Eq. (19)."""
-    x, k_con, anchor = ws[6], ws[16], ws[17]
+    x, k_con, anchor = ws[W_X], ws[W_KCON], ws[W_ANCHOR]
     return -k_con[i] * (x[i, 0] - anchor[i, 0]), -k_con[i] * (x[i, 1] - anchor[i, 1])
 
 
 @njit(cache=True)
 def contact_forces(ws, f):
     """Object forces on the finger f_i = -k_i (x_i - x_ic) [N] into ``f`` [N_CONTACT, 2], Eq. (19)."""
-    for i in range(ws[6].shape[0]):
+    for i in range(ws[W_X].shape[0]):
         f[i, 0], f[i, 1] = contact_force(ws, i)
 
 
@@ -43,7 +47,7 @@ def local_contact_forces(ws, f_t, f_n):
 
     A compressive contact has f_ni < 0 (the object pushes the phalanx back).
     """
-    frame_cs = ws[21]  # W_FRAME_CS: cos, sin of the frame angles
+    frame_cs = ws[W_FRAME_CS]  # cos, sin of the frame angles
     for i in range(frame_cs.shape[0]):
         fx, fy = contact_force(ws, i)
         c, s = frame_cs[i, 0], frame_cs[i, 1]
@@ -54,14 +58,14 @@ def local_contact_forces(ws, f_t, f_n):
 @njit(cache=True)
 def actuator_torque(rho0, ws):
     """tau_rho = k_rho (rho - rho0) [N] (Sect. 3.2.4): the actuator spring's tension."""
-    return ws[15][0] * (ws[3][0] - rho0)
+    return ws[W_KACT][0] * (ws[W_RHO][0] - rho0)
 
 
 @njit(cache=True, inline='always')
 def internal_generalized_forces(psi, rho0, ws, out):
     """tau_psi + G^T tau_lambda + H^T tau_rho [N*m]: every term of Eq. (21) but the contacts."""
-    lam, G, rho, H = ws[0], ws[1], ws[3], ws[4]
-    k_psi, psi0, k_lam, lam0, k_act = ws[11], ws[12], ws[13], ws[14], ws[15]
+    lam, G, rho, H = ws[W_LAM], ws[W_G], ws[W_RHO], ws[W_H]
+    k_psi, psi0, k_lam, lam0, k_act = ws[W_KPSI], ws[W_PSI0], ws[W_KLAM], ws[W_LAM0], ws[W_KACT]
     n = psi.shape[0]
     for j in range(n):
         out[j] = k_psi[j] * (psi[j] - psi0[j])
@@ -78,7 +82,7 @@ def internal_generalized_forces(psi, rho0, ws, out):
 def residual_into(psi, rho0, ws, S):
     """Static equilibrium S(psi, rho0) [N*m] into ``S``, Eq. (21) (kinematics already filled)."""
     internal_generalized_forces(psi, rho0, ws, S)
-    J, k_con = ws[7], ws[16]
+    J, k_con = ws[W_J], ws[W_KCON]
     for i in range(k_con.shape[0]):
         if k_con[i] == 0.0:
             continue
@@ -90,8 +94,9 @@ def residual_into(psi, rho0, ws, S):
 @njit(cache=True)
 def energy_from_workspace(psi, rho0, ws):
     """Total potential energy V [J] (docs/reading.md, "Ground truth for every derivative"), kinematics filled."""
-    lam, rho, x = ws[0], ws[3], ws[6]
-    k_psi, psi0, k_lam, lam0, k_act, k_con, anchor = ws[11], ws[12], ws[13], ws[14], ws[15], ws[16], ws[17]
+    lam, rho, x = ws[W_LAM], ws[W_RHO], ws[W_X]
+    k_psi, psi0, k_lam, lam0 = ws[W_KPSI], ws[W_PSI0], ws[W_KLAM], ws[W_LAM0]
+    k_act, k_con, anchor = ws[W_KACT], ws[W_KCON], ws[W_ANCHOR]
     v = 0.0
     for j in range(psi.shape[0]):
         v += 0.5 * k_psi[j] * (psi[j] - psi0[j]) ** 2
@@ -167,9 +172,9 @@ def ejection_normal_forces_into(psi, rho0, ws, n_c, f_n):
     J_n^T f_n = tau_psi + H^T tau_rho + G^T tau_lambda - J_t^T f_t over the rows
     of the established contacts. Uses the workspace's scratch; allocates nothing.
     """
-    rhs, A = ws[19][4], ws[20]  # W_VEC row 4, W_CSYS
+    rhs, A = ws[W_VEC][VEC_RHS], ws[W_CSYS]
     internal_generalized_forces(psi, rho0, ws, rhs)
-    J, frame_cs = ws[7], ws[21]  # W_FRAME_CS: cos, sin of the frame angles
+    J, frame_cs = ws[W_J], ws[W_FRAME_CS]  # cos, sin of the frame angles
     m = A.shape[1] - 1
     for i in range(n_c):
         c, s = frame_cs[i, 0], frame_cs[i, 1]

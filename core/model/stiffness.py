@@ -17,7 +17,7 @@ phalanx frames (Eq. 20). Units: stiffness [N*m/rad], T [rad/m].
 
 Each term is computed once, by a ``*_into`` kernel writing into a given
 matrix; the solvers call ``stiffness_into`` / ``transmission_from_workspace``,
-which use the workspace's scratch (``ws[18]``, W_KTERMS) and allocate nothing. The
+which use the workspace's scratch (``ws[W_KTERMS]``) and allocate nothing. The
 functions returning new matrices wrap the same kernels.
 """
 from __future__ import annotations
@@ -27,12 +27,16 @@ import numpy as np
 from .jit import njit
 
 from .statics import borrowed, contact_force, prepared_workspace
+from .workspace import (
+    K_EN, K_ET, K_LAM, K_M, K_PSI, K_RHO, W_DFRAME, W_DG, W_DH, W_DJ, W_FRAME_CS, W_G, W_H, W_J,
+    W_KACT, W_KCON, W_KLAM, W_KPSI, W_KTERMS, W_LAM, W_LAM0, W_RHO, W_X,
+)
 
 
 @njit(cache=True)
 def joint_stiffness_into(ws, K):
     """K_psi = diag(k_psi) [N*m/rad] into ``K`` (Sect. 3.2.5)."""
-    k_psi = ws[11]
+    k_psi = ws[W_KPSI]
     n = k_psi.shape[0]
     for i in range(n):
         for j in range(n):
@@ -42,7 +46,7 @@ def joint_stiffness_into(ws, K):
 @njit(cache=True)
 def dependent_joint_stiffness_into(ws, K):
     """K_l = G^T K_lambda G + sum_k tau_lambda,k d2 lambda_k / dpsi2 [N*m/rad] into ``K``, Eq. (23)."""
-    lam, G, dG, k_lam, lam0 = ws[0], ws[1], ws[2], ws[13], ws[14]
+    lam, G, dG, k_lam, lam0 = ws[W_LAM], ws[W_G], ws[W_DG], ws[W_KLAM], ws[W_LAM0]
     n = G.shape[1]
     K[:, :] = 0.0
     for k in range(lam.shape[0]):
@@ -55,7 +59,7 @@ def dependent_joint_stiffness_into(ws, K):
 @njit(cache=True)
 def actuator_stiffness_into(rho0, ws, K):
     """K_rho = d2rho/dpsi2 tau_rho + k_rho H^T H [N*m/rad] into ``K``, Eq. (25)."""
-    rho, H, dH, k_act = ws[3], ws[4], ws[5], ws[15]
+    rho, H, dH, k_act = ws[W_RHO], ws[W_H], ws[W_DH], ws[W_KACT]
     n = H.shape[1]
     tau = k_act[0] * (rho[0] - rho0)
     for i in range(n):
@@ -72,7 +76,8 @@ def contact_stiffness_split_into(ws, Kt, Kn):
     d(-(J^T t)(t.f))/dpsi_j = -(dJ_j^T t + J^T n da_j)(t.f) - (J^T t)(n.f da_j - k_i t.J_j),
     and the same with (t, n) -> (n, -t) for the normal part.
     """
-    x, J, dJ, dframe, k_con, frame_cs = ws[6], ws[7], ws[8], ws[10], ws[16], ws[21]
+    x, J, dJ, dframe = ws[W_X], ws[W_J], ws[W_DJ], ws[W_DFRAME]
+    k_con, frame_cs = ws[W_KCON], ws[W_FRAME_CS]
     n = J.shape[2]
     Kt[:, :] = 0.0
     Kn[:, :] = 0.0
@@ -103,33 +108,33 @@ def stiffness_terms_into(rho0, ws):
     Returns the workspace's (N_KTERMS, n, n) scratch: K_psi, K_l, K_rho, K_Et,
     K_En, K_M. Valid until the next call on ``ws``.
     """
-    terms = ws[18]  # W_KTERMS, returned as it came (never return a borrowed view)
+    terms = ws[W_KTERMS]  # returned as it came (never return a borrowed view)
     # Borrowed (see ``statics.borrowed``): the term views below are then not reference counted.
     ws = borrowed(ws)
-    scratch = ws[18]
-    joint_stiffness_into(ws, scratch[0])
-    dependent_joint_stiffness_into(ws, scratch[1])
-    actuator_stiffness_into(rho0, ws, scratch[2])
-    contact_stiffness_split_into(ws, scratch[3], scratch[4])
+    scratch = ws[W_KTERMS]
+    joint_stiffness_into(ws, scratch[K_PSI])
+    dependent_joint_stiffness_into(ws, scratch[K_LAM])
+    actuator_stiffness_into(rho0, ws, scratch[K_RHO])
+    contact_stiffness_split_into(ws, scratch[K_ET], scratch[K_EN])
     n = scratch.shape[1]
     for i in range(n):
         for j in range(n):
             # Summed in this order so K_M is bit-for-bit K_psi + K_l + K_rho + K_Et + K_En.
-            scratch[5, i, j] = (scratch[0, i, j] + scratch[1, i, j] + scratch[2, i, j] + scratch[3, i, j]
-                                + scratch[4, i, j])
+            scratch[K_M, i, j] = (scratch[K_PSI, i, j] + scratch[K_LAM, i, j] + scratch[K_RHO, i, j]
+                                  + scratch[K_ET, i, j] + scratch[K_EN, i, j])
     return terms
 
 
 @njit(cache=True, inline='always')
 def stiffness_into(rho0, ws):
     """K_M [N*m/rad] (Sect. 3.2.6) as a view of the workspace's scratch, kinematics filled."""
-    return stiffness_terms_into(rho0, ws)[5]
+    return stiffness_terms_into(rho0, ws)[K_M]
 
 
 @njit(cache=True)
 def joint_stiffness(ws):
     """K_psi = diag(k_psi) [N*m/rad] (Sect. 3.2.5)."""
-    n = ws[11].shape[0]
+    n = ws[W_KPSI].shape[0]
     K = np.empty((n, n))
     joint_stiffness_into(ws, K)
     return K
@@ -138,7 +143,7 @@ def joint_stiffness(ws):
 @njit(cache=True)
 def dependent_joint_stiffness(ws):
     """K_l = G^T K_lambda G + sum_k tau_lambda,k d2 lambda_k / dpsi2 [N*m/rad], Eq. (23)."""
-    n = ws[1].shape[1]
+    n = ws[W_G].shape[1]
     K = np.empty((n, n))
     dependent_joint_stiffness_into(ws, K)
     return K
@@ -147,7 +152,7 @@ def dependent_joint_stiffness(ws):
 @njit(cache=True)
 def actuator_stiffness(rho0, ws):
     """K_rho = d2rho/dpsi2 tau_rho + k_rho H^T H [N*m/rad], Eq. (25)."""
-    n = ws[4].shape[1]
+    n = ws[W_H].shape[1]
     K = np.empty((n, n))
     actuator_stiffness_into(rho0, ws, K)
     return K
@@ -156,7 +161,7 @@ def actuator_stiffness(rho0, ws):
 @njit(cache=True)
 def contact_stiffness_split(ws):
     """(K_Et, K_En) [N*m/rad]: derivatives of -J_t^T f_t and -J_n^T f_n, Eq. (24)."""
-    n = ws[7].shape[2]
+    n = ws[W_J].shape[2]
     Kt = np.empty((n, n))
     Kn = np.empty((n, n))
     contact_stiffness_split_into(ws, Kt, Kn)
@@ -174,7 +179,8 @@ def stiffness_terms(th_p, th_1, rho0, p, state, l_q):
     """(K_psi, K_l, K_rho, K_Et, K_En) [N*m/rad] at psi = (th_p, th_1), each term separately."""
     ws = prepared_workspace(th_p, th_1, p, state, l_q)
     terms = stiffness_terms_into(rho0, ws)
-    return terms[0].copy(), terms[1].copy(), terms[2].copy(), terms[3].copy(), terms[4].copy()
+    return (terms[K_PSI].copy(), terms[K_LAM].copy(), terms[K_RHO].copy(), terms[K_ET].copy(),
+            terms[K_EN].copy())
 
 
 @njit(cache=True)
@@ -187,7 +193,7 @@ def generalized_stiffness(th_p, th_1, rho0, p, state, l_q):
 @njit(cache=True, inline='always')
 def transmission_from_stiffness(K, ws, T):
     """T = K^-1 k_rho H^T [rad/m] into ``T`` for a given K_M (2x2, Cramer's rule)."""
-    H, k_act = ws[4], ws[15]
+    H, k_act = ws[W_H], ws[W_KACT]
     b0, b1 = k_act[0] * H[0, 0], k_act[0] * H[0, 1]
     det = K[0, 0] * K[1, 1] - K[0, 1] * K[1, 0]
     if det == 0.0:  # raised as numba's error model does; also when run uncompiled (core.model.jit)
