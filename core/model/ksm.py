@@ -21,6 +21,7 @@ import math
 
 import numpy as np
 
+from .dense import solve_small
 from .jit import njit
 
 from .design import I_KRHO, I_L, I_TH10, I_THP0
@@ -30,7 +31,7 @@ from .mechanism import (
 )
 from .statics import borrowed, residual_into
 from .stiffness import stiffness_into, transmission_from_stiffness, transmission_from_workspace
-from .workspace import K_M, VEC_GUESS, VEC_SUBSTEP, VEC_T, VEC_TRIAL, W_KTERMS, W_RHO, W_VEC
+from .workspace import K_M, VEC_GUESS, VEC_STEP, VEC_SUBSTEP, VEC_T, VEC_TRIAL, W_KTERMS, W_RHO, W_VEC
 
 OK, NOT_CONVERGED, OUT_OF_WORKSPACE = 0, 1, 2
 RESIDUAL_TOL = 1e-10  # |S|_inf relative to the torque scale k_rho * rho0 * l
@@ -71,16 +72,14 @@ def newton(psi, rho0, p, l_q, ws, S):
         return OUT_OF_WORKSPACE, 0, math.inf
     residual_into(psi, rho0, ws, S)
     norm = _max_abs(S)
-    trial = ws[W_VEC][VEC_TRIAL]
+    trial, dpsi = ws[W_VEC][VEC_TRIAL], ws[W_VEC][VEC_STEP]
     for it in range(MAX_NEWTON):
         if norm <= tol:
             return OK, it, norm
-        K = stiffness_into(rho0, ws)
-        det = K[0, 0] * K[1, 1] - K[0, 1] * K[1, 0]
+        det = solve_small(stiffness_into(rho0, ws), S, dpsi)  # dpsi = K_M^-1 S: the step is -dpsi
         if det == 0.0 or not math.isfinite(det):
             return NOT_CONVERGED, it, norm
-        d0 = -(K[1, 1] * S[0] - K[0, 1] * S[1]) / det
-        d1 = -(K[0, 0] * S[1] - K[1, 0] * S[0]) / det
+        d0, d1 = -dpsi[0], -dpsi[1]
         step = 1.0
         accepted = False
         for _ in range(50):
@@ -113,13 +112,12 @@ def polish(psi, rho0, p, l_q, ws, S):
     """
     psi, p, ws, S = borrowed(psi), borrowed(p), borrowed(ws), borrowed(S)
     norm = _max_abs(S)
-    K = stiffness_into(rho0, ws)
-    det = K[0, 0] * K[1, 1] - K[0, 1] * K[1, 0]
+    trial, dpsi = ws[W_VEC][VEC_TRIAL], ws[W_VEC][VEC_STEP]
+    det = solve_small(stiffness_into(rho0, ws), S, dpsi)  # the step is -dpsi
     if det == 0.0 or not math.isfinite(det):
         return
-    trial = ws[W_VEC][VEC_TRIAL]
-    trial[0] = psi[0] - (K[1, 1] * S[0] - K[0, 1] * S[1]) / det
-    trial[1] = psi[1] - (K[0, 0] * S[1] - K[1, 0] * S[0]) / det
+    trial[0] = psi[0] - dpsi[0]
+    trial[1] = psi[1] - dpsi[1]
     if fill_kinematics(trial[0], trial[1], p, l_q, ws):
         residual_into(trial, rho0, ws, S)
         if _max_abs(S) <= norm:

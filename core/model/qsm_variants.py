@@ -46,6 +46,7 @@ import math
 
 import numpy as np
 
+from .dense import solve_small
 from .jit import njit
 
 from . import qsm
@@ -83,12 +84,12 @@ def newton_once(psi, rho0, p, l_q, ws, S, T):
         return OUT_OF_WORKSPACE
     residual_into(psi, rho0, ws, S)
     K = stiffness_into(rho0, ws)  # a view of the workspace's scratch
-    det = K[0, 0] * K[1, 1] - K[0, 1] * K[1, 0]
+    det = solve_small(K, S, S)  # S <- K_M^-1 S, the step with its sign reversed
     if det == 0.0 or not math.isfinite(det):
         return STEP_FAILED
     transmission_from_stiffness(K, ws, T)
-    psi[0] -= (K[1, 1] * S[0] - K[0, 1] * S[1]) / det
-    psi[1] -= (K[0, 0] * S[1] - K[1, 0] * S[0]) / det
+    psi[0] -= S[0]
+    psi[1] -= S[1]
     return OK
 
 
@@ -205,10 +206,10 @@ def contact_releases(idx, psi, rho0, p, state, l_q, ws, S):
     release = True
     if fill_kinematics(psi[0], psi[1], p, l_q, ws):
         residual_into(psi, rho0, ws, S)
-        K = stiffness_into(rho0, ws)  # a view of the workspace's scratch
-        det = K[0, 0] * K[1, 1] - K[0, 1] * K[1, 0]
-        d0 = -(K[1, 1] * S[0] - K[0, 1] * S[1]) / det
-        d1 = -(K[0, 0] * S[1] - K[1, 0] * S[0]) / det
+        # S <- K_M^-1 S; a singular K_M raises, as a division by its zero determinant would.
+        if solve_small(stiffness_into(rho0, ws), S, S) == 0.0:
+            raise ZeroDivisionError("division by zero")
+        d0, d1 = -S[0], -S[1]
         size = max(abs(d0), abs(d1))
         if size > 0.0 and math.isfinite(size):
             t = 1e-7 / size  # a 1e-7 rad probe along d: the sign of the directional derivative

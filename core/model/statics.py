@@ -17,8 +17,11 @@ in reference counting than these kernels' arithmetic.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
+from .dense import solve_augmented
 from .jit import borrowed, njit  # noqa: F401  (borrowed: re-exported to the solvers)
 from .mechanism import fill_kinematics, fill_springs, new_workspace
 from .workspace import (
@@ -135,42 +138,14 @@ def residual(th_p, th_1, rho0, p, state, l_q):
 
 
 @njit(cache=True)
-def _solve_leading(A, n):
-    """Solve the leading n x n block of ``A`` against its last column, in place.
-
-    Gaussian elimination with partial pivoting; the solution replaces the first
-    n entries of the last column. (A is the small system of Eq. 22.)
-    """
-    m = A.shape[1] - 1
-    for k in range(n):
-        piv = k
-        for r in range(k + 1, n):
-            if abs(A[r, k]) > abs(A[piv, k]):
-                piv = r
-        if piv != k:
-            for c in range(k, n):
-                A[k, c], A[piv, c] = A[piv, c], A[k, c]
-            A[k, m], A[piv, m] = A[piv, m], A[k, m]
-        for r in range(k + 1, n):
-            f = A[r, k] / A[k, k]
-            for c in range(k + 1, n):
-                A[r, c] -= f * A[k, c]
-            A[r, m] -= f * A[k, m]
-    for k in range(n - 1, -1, -1):
-        v = A[k, m]
-        for c in range(k + 1, n):
-            v -= A[k, c] * A[c, m]
-        A[k, m] = v / A[k, k]
-
-
-@njit(cache=True)
 def ejection_normal_forces_into(psi, rho0, ws, n_c, f_n):
     """Normal contact forces required by equilibrium [N] into ``f_n`` [N_CONTACT], Eq. (22).
 
     The first ``n_c`` contacts are established (kinematics and springs filled);
     the others carry no force and get 0. Solves
     J_n^T f_n = tau_psi + H^T tau_rho + G^T tau_lambda - J_t^T f_t over the rows
-    of the established contacts. Uses the workspace's scratch; allocates nothing.
+    of the established contacts (NaN for them when that system is singular). Uses the
+    workspace's scratch; allocates nothing.
     """
     rhs, A = ws[W_VEC][VEC_RHS], ws[W_CSYS]
     internal_generalized_forces(psi, rho0, ws, rhs)
@@ -186,9 +161,9 @@ def ejection_normal_forces_into(psi, rho0, ws, n_c, f_n):
             A[j, i] = -s * J[i, 0, j] + c * J[i, 1, j]  # (J_n^T)_ji
     for j in range(n_c):
         A[j, m] = rhs[j]
-    _solve_leading(A, n_c)
+    singular = solve_augmented(A, n_c) == 0.0
     for i in range(f_n.shape[0]):
-        f_n[i] = A[i, m] if i < n_c else 0.0
+        f_n[i] = (math.nan if singular else A[i, m]) if i < n_c else 0.0
 
 
 @njit(cache=True)

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .dense import solve_small
 from .jit import njit
 
 from .statics import borrowed, contact_force, prepared_workspace
@@ -192,14 +193,13 @@ def generalized_stiffness(th_p, th_1, rho0, p, state, l_q):
 
 @njit(cache=True, inline='always')
 def transmission_from_stiffness(K, ws, T):
-    """T = K^-1 k_rho H^T [rad/m] into ``T`` for a given K_M (2x2, Cramer's rule)."""
+    """T = K^-1 k_rho H^T [rad/m] into ``T`` for a given K_M (``dense.solve_small``)."""
     H, k_act = ws[W_H], ws[W_KACT]
-    b0, b1 = k_act[0] * H[0, 0], k_act[0] * H[0, 1]
-    det = K[0, 0] * K[1, 1] - K[0, 1] * K[1, 0]
-    if det == 0.0:  # raised as numba's error model does; also when run uncompiled (core.model.jit)
+    for j in range(T.shape[0]):
+        T[j] = k_act[0] * H[0, j]
+    if solve_small(K, T, T) == 0.0:
+        # Raised as numba's error model does for the division; also when run uncompiled (core.model.jit).
         raise ZeroDivisionError("division by zero")
-    T[0] = (K[1, 1] * b0 - K[0, 1] * b1) / det
-    T[1] = (K[0, 0] * b1 - K[1, 0] * b0) / det
 
 
 @njit(cache=True, inline='always')

@@ -49,7 +49,8 @@ VEC_T = 1  # the predictor's tangent T (``ksm._predict``)
 VEC_GUESS = 2  # the continuation's guess (``ksm._solve_from``)
 VEC_SUBSTEP = 3  # the sub-stepping point (``ksm._solve_from``)
 VEC_RHS = 4  # right-hand side of Eq. (22) (``statics.ejection_normal_forces_into``)
-N_VEC = 5
+VEC_STEP = 5  # Newton's step, K_M^-1 S with its sign reversed (``ksm.newton``, ``ksm.polish``)
+N_VEC = 6
 
 
 def field_sizes(n_psi: int, n_lam: int, n_act: int, n_contact: int) -> tuple[int, ...]:
