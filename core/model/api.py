@@ -12,10 +12,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import ksm, points, qsm
-from .design import I_TH10, I_THP0, FingerDesign
+from .design import FingerDesign
 from .errors import EquilibriumNotFound, WorkspaceExit
 from .grid import qsm_grid  # noqa: F401  (re-exported)
-from .mechanism import NO_CONTACT, fill_kinematics, fill_springs, four_bar_workspace, new_workspace
+from .mechanism import (
+    N_PSI, NO_CONTACT, fill_kinematics, fill_springs, four_bar_workspace, new_workspace,
+    rest_configuration_into,
+)
 
 # Sweep row columns (ksm.C_*), named as in the datasets.
 ROW_COLUMNS = {
@@ -67,8 +70,10 @@ def design_vector(design) -> np.ndarray:
 
 
 def rest_configuration(p: np.ndarray) -> np.ndarray:
-    """psi_0 = (th_p0, th_10) [rad]: where the finger starts open."""
-    return np.array([p[I_THP0], p[I_TH10]])
+    """psi_0 [rad]: where the finger starts open (``mechanism.rest_configuration_into``)."""
+    psi = np.empty(N_PSI)
+    rest_configuration_into(p, psi)
+    return psi
 
 
 def _raise_for(status: int, rho0: float, p: np.ndarray, iterations=0, residual=math.nan):

@@ -29,9 +29,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import api, ksm
-from .design import I_TH10, I_THP0, N_PARAMS
+from .design import N_PARAMS
 from .jit import get_num_threads, njit, prange
-from .mechanism import NO_CONTACT, fill_kinematics, fill_springs, new_workspace
+from .mechanism import N_PSI, NO_CONTACT, fill_kinematics, fill_springs, new_workspace, rest_configuration_into
 from .statics import borrowed
 from .workspace import W_RHO
 
@@ -106,7 +106,9 @@ def _approach_grid(p, rho0, max_step):
     ``rho0`` in equal steps of at most ``max_step``; empty outside the four-bar workspace."""
     ws = new_workspace()
     fill_springs(p, NO_CONTACT, ws)
-    if not fill_kinematics(p[I_THP0], p[I_TH10], p, 0.0, ws):
+    rest = np.empty(N_PSI)
+    rest_configuration_into(p, rest)
+    if not fill_kinematics(rest[0], rest[1], p, 0.0, ws):
         return np.empty(0)
     rho_rest = ws[W_RHO][0]
     n = max(1, int(math.ceil(abs(rho0 - rho_rest) / max_step)))
@@ -121,8 +123,8 @@ def _ksm_point(p, rho0, max_step, row):
     grid = _approach_grid(p, rho0, max_step)
     if grid.size == 0:
         return ksm.OUT_OF_WORKSPACE
-    start = np.empty(2)
-    start[0], start[1] = p[I_THP0], p[I_TH10]
+    start = np.empty(N_PSI)
+    rest_configuration_into(p, start)
     out = np.zeros((grid.size + 2 * api.MAX_EVENTS, ksm.N_ROW))
     n, st, _, _ = ksm.sweep(grid, p, start, NO_CONTACT, 0.0, True, out)
     if st == ksm.OK:
@@ -139,8 +141,8 @@ def _ksm_points(P, rho0, max_step, rows, status):
 @njit(cache=True, parallel=True)
 def _ksm_sweeps(rho0s, P, exact, rows, counts, status, fail_rho0):
     for i in prange(P.shape[0]):
-        start = np.empty(2)
-        start[0], start[1] = P[i, I_THP0], P[i, I_TH10]
+        start = np.empty(N_PSI)
+        rest_configuration_into(P[i], start)
         n, st, _, r = ksm.sweep(rho0s, P[i], start, NO_CONTACT, 0.0, exact, rows[i])
         counts[i], status[i], fail_rho0[i] = n, st, r
 

@@ -24,10 +24,9 @@ import numpy as np
 from .dense import solve_small
 from .jit import njit
 
-from .design import I_KRHO, I_L, I_TH10, I_THP0
 from .mechanism import (
     BOTH_CONTACTS, NO_CONTACT, contact_rule, event_index, event_values, fill_kinematics,
-    fill_springs, four_bar_workspace, frozen_l_q, new_workspace, state_after,
+    fill_springs, four_bar_workspace, frozen_l_q, new_workspace, state_after, torque_scale,
 )
 from .statics import borrowed, residual_into
 from .stiffness import stiffness_into, transmission_from_stiffness, transmission_from_workspace
@@ -48,8 +47,8 @@ N_ROW = 8
 
 @njit(cache=True, inline='always')
 def residual_scale(p, rho0):
-    """Torque scale k_rho * rho0 * l [N*m] against which |S| is judged."""
-    return p[I_KRHO] * abs(rho0) * p[I_L]
+    """Torque scale [N*m] against which |S| is judged (``mechanism.torque_scale``)."""
+    return torque_scale(p, rho0)
 
 
 @njit(cache=True, inline='always')

@@ -11,11 +11,14 @@ import numpy as np
 
 from .jit import njit
 
-from .design import I_KRHO
 from .ksm import C_LQ, C_RHO0, C_STATE, C_TH1, C_THP
-from .mechanism import N_PSI, event_values, fill_kinematics, fill_springs, new_workspace
+from .mechanism import (
+    BOTH_CONTACTS, FIRST_CONTACT, N_PSI, event_values, fill_kinematics, fill_springs, new_workspace,
+)
 from .qg2011 import distal_angle, second_contact_angle
-from .statics import borrowed, ejection_normal_forces_into, local_contact_forces, residual_into
+from .statics import (
+    actuator_torque, borrowed, ejection_normal_forces_into, local_contact_forces, residual_into,
+)
 from .stiffness import stiffness_terms_into, transmission_from_stiffness
 from .workspace import K_M, W_LAM, W_RHO, W_X
 
@@ -60,14 +63,14 @@ def _evaluate(rows, p, out, ws, vecs):
         o[0], o[1], o[2], o[3] = rho[0], lam[0], lam[1], lam[2]
         o[4] = distal_angle(lam[0], p)
         o[5] = second_contact_angle(psi[0], p)
-        o[6] = p[I_KRHO] * (rho[0] - rho0)
+        o[6] = actuator_torque(rho0, ws)
         o[7], o[8], o[9], o[10] = x[0, 0], x[0, 1], x[1, 0], x[1, 1]
         local_contact_forces(ws, f_t, f_n)
         o[11], o[12], o[13], o[14] = f_t[0], f_n[0], f_t[1], f_n[1]
-        if state >= 1:
+        if state >= FIRST_CONTACT:
             ejection_normal_forces_into(psi, rho0, ws, state, f_eq)
             o[15] = -f_eq[0]
-            if state >= 2:
+            if state >= BOTH_CONTACTS:
                 o[16] = -f_eq[1]
         o[17], o[18] = event_values(psi[0], psi[1], p)
         residual_into(psi, rho0, ws, S)

@@ -448,6 +448,20 @@ def state_after(idx, state):
     return BOTH_CONTACTS if state == FIRST_CONTACT else FIRST_CONTACT
 
 
+@njit(cache=True, inline='always')
+def rest_configuration_into(p, psi):
+    """psi_0 = (th_p0, th_10) [rad] into ``psi``: the rest angles of the psi joints, where
+    the finger starts open (Sect. 3.3.2)."""
+    psi[0], psi[1] = p[I_THP0], p[I_TH10]
+
+
+@njit(cache=True, inline='always')
+def torque_scale(p, rho0):
+    """k_rho |rho0| l [N*m]: the actuator spring's torque on the finger at rho0 through
+    the lever l = |(l_x, l_y)| (Sect. 3.2.2); the scale against which |S| is judged."""
+    return p[I_KRHO] * abs(rho0) * p[I_L]
+
+
 @njit(cache=True)
 def frozen_l_q(th_p, th_1, p):
     """l_q to freeze when the second contact is established at (th_p, th_1) [m] (reading R5)."""
@@ -504,7 +518,7 @@ def fill_springs(p, state, ws):
     k_psi, psi0, k_lam, lam0 = ws[W_KPSI], ws[W_PSI0], ws[W_KLAM], ws[W_LAM0]
     k_act, k_con, anchor = ws[W_KACT], ws[W_KCON], ws[W_ANCHOR]
     k_psi[0], k_psi[1] = p[I_KP], p[I_K1]
-    psi0[0], psi0[1] = p[I_THP0], p[I_TH10]
+    rest_configuration_into(p, psi0)
     k_lam[0], k_lam[1], k_lam[2] = p[I_K2], p[I_K3], p[I_K4]
     lam0[0], lam0[1], lam0[2] = p[I_TH20], p[I_TH30], p[I_TH40]
     k_act[0] = p[I_KRHO]
