@@ -18,7 +18,7 @@ import numbers
 import os
 import re
 import reprlib
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from fractions import Fraction
 from functools import lru_cache
 from pathlib import Path
@@ -28,7 +28,7 @@ import numpy as np
 import yaml
 
 from core import units
-from core.model.design import FingerDesign
+from core.model.design import NON_NEGATIVE, PARAMETERS, POSITIVE, FingerDesign
 
 
 # --- quantities --------------------------------------------------------------
@@ -53,8 +53,8 @@ class Dimension:
         return f"{article} {self.name} (e.g. '{self.example}')"
 
 
-#: Sign conditions of a quantity (``parse_quantity``'s ``bound``).
-POSITIVE, NON_NEGATIVE = "positive", "non-negative"
+#: Sign conditions of a quantity (``parse_quantity``'s ``bound``): POSITIVE, NON_NEGATIVE
+#: (``core.model.design``, where the parameter schema states them).
 
 LENGTH = Dimension("length", "m", "6 mm", 10.0, 1e-9, "|x| <= 10 m, >= 1 nm where positive")
 ANGLE = Dimension("angle", "rad", "134.5 deg", 2 * math.pi, 0.0, "-360 deg .. 360 deg")
@@ -63,6 +63,8 @@ TORSIONAL_STIFFNESS = Dimension("torsional stiffness", "N*m/rad", "1 N*mm/rad", 
 LINEAR_STIFFNESS = Dimension("linear stiffness", "N/m", "1e3 N/m", 1e15, 0.0,
                              "at most 1e15 N/m")
 DIMENSIONS = {d.name: d for d in (LENGTH, ANGLE, TORSIONAL_STIFFNESS, LINEAR_STIFFNESS)}
+#: SI unit text -> dimension: how a parameter of ``core.model.design.PARAMETERS`` is read.
+DIMENSION_OF_UNIT = {d.si: d for d in DIMENSIONS.values()}
 #: The command of a linkage driven by a torque (``core.linkage_config``).
 TORQUE = Dimension("torque", "N*m", "0.05 N*m")
 
@@ -332,22 +334,25 @@ class _Field:
     point: bool = False  # a pair [x, y]
 
 
-_LINKS = ("e", "h", "g", "b", "c", "n", "l_x", "l_y", "d_1", "d_2")
-_SECTIONS: dict[str, dict[str, _Field]] = {
-    "geometry": {**{k: _Field(LENGTH, POSITIVE) for k in _LINKS}, "phi": _Field(ANGLE)},
-    "rest_angles": {k: _Field(ANGLE) for k in ("th_p0", "th_10", "th_20", "th_30", "th_40")},
-    "stiffness": {
-        **{k: _Field(TORSIONAL_STIFFNESS, NON_NEGATIVE) for k in ("k_p", "k_1", "k_2", "k_3", "k_4")},
-        "k_rho": _Field(LINEAR_STIFFNESS, POSITIVE),
-    },
-    "object": {
-        "k_c": _Field(LINEAR_STIFFNESS, NON_NEGATIVE),
-        "k_c_p": _Field(LINEAR_STIFFNESS, NON_NEGATIVE),
-        "k_c_q": _Field(LINEAR_STIFFNESS, NON_NEGATIVE),
-        "p_c": _Field(LENGTH, point=True),
-        "q_c": _Field(LENGTH, point=True),
-    },
-}
+def _sections() -> dict[str, dict[str, _Field]]:
+    """The keys of a finger's sections, read from the parameter schema
+    (``core.model.design.PARAMETERS``: unit, bound, section, key), plus the two
+    keys a config has beyond it: the drawing's n (Fig. 2b; written after c) and
+    ``object.k_c``, one stiffness for both contacts."""
+    sections: dict[str, dict[str, _Field]] = {
+        "geometry": {}, "rest_angles": {}, "stiffness": {},
+        "object": {"k_c": _Field(LINEAR_STIFFNESS, NON_NEGATIVE)},
+    }
+    for param in PARAMETERS:
+        point = param.point
+        key = point[0] if point else param.key
+        sections[param.section][key] = _Field(DIMENSION_OF_UNIT[param.unit], param.bound, bool(point))
+        if key == "c":
+            sections["geometry"]["n"] = _Field(LENGTH, POSITIVE)
+    return sections
+
+
+_SECTIONS = _sections()
 _TOP_KEYS = ("finger", "mechanisms", "sweep", "qsm", "report")
 _REQUIRED_TOP_KEYS = ("finger", "mechanisms", "sweep", "qsm")
 _QSM_KEYS = ("steps", "variant")
@@ -704,18 +709,16 @@ class _Reader:
 
 
 # --- conversions -------------------------------------------------------------
-def _flat(values: _Values) -> dict[str, float]:
-    """Section values as FingerDesign keyword arguments (plus the drawing's n)."""
-    flat = {**values["geometry"], **values["rest_angles"], **values["stiffness"]}
-    obj = values["object"]
-    flat.update(k_c_p=obj["k_c_p"], k_c_q=obj["k_c_q"])
-    flat.update(x_pc=obj["p_c"][0], y_pc=obj["p_c"][1], x_qc=obj["q_c"][0], y_qc=obj["q_c"][1])
-    return flat
+def _parameter_value(values: _Values, param) -> float:
+    """The SI value of one parameter of the schema from a finger's section values."""
+    point = param.point
+    if point:
+        return values[param.section][point[0]][point[1]]
+    return values[param.section][param.key]
 
 
 def _design(values: _Values) -> FingerDesign:
-    flat = _flat(values)
-    return FingerDesign(**{f.name: flat[f.name] for f in fields(FingerDesign)})
+    return FingerDesign(**{param.name: _parameter_value(values, param) for param in PARAMETERS})
 
 
 def _resolved(base: _Values, mechanisms, sweep: Sweep, steps, variant: str = "paper",

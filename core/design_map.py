@@ -45,10 +45,9 @@ import pyarrow.parquet as pq
 
 from core import diagnostics as _diagnostics
 from core.config import (
-    ANGLE, LENGTH, LINEAR_STIFFNESS, TORSIONAL_STIFFNESS, Dimension, QuantityError,
-    parse_quantity,
+    DIMENSION_OF_UNIT, LINEAR_STIFFNESS, Dimension, QuantityError, parse_quantity,
 )
-from core.model.design import FingerDesign
+from core.model.design import NON_NEGATIVE, PARAMETERS, POSITIVE, FingerDesign
 from core.output import OutputError, remove_leftovers
 
 FORMAT = 1  # bump when the layout of a part file changes
@@ -65,9 +64,6 @@ META_KEY = b"finger.design_map"
 
 
 # --- quantities that can be varied --------------------------------------------
-POSITIVE, NON_NEGATIVE = "positive", "non-negative"
-
-
 @dataclass(frozen=True)
 class Quantity:
     """A design quantity a map can vary: its column name, the FingerDesign
@@ -80,21 +76,19 @@ class Quantity:
     bound: str | None = None
 
 
+#: ``k_c``: the config's one object stiffness for both contacts.
+_BOTH_CONTACTS = Quantity("k_c", ("k_c_p", "k_c_q"), LINEAR_STIFFNESS, NON_NEGATIVE)
+
+
 def _quantities() -> dict[str, Quantity]:
+    """Every parameter of the schema (``core.model.design.PARAMETERS``), with its
+    dimension and bound, plus ``k_c``."""
     table = {}
-    for name in ("e", "h", "g", "b", "c", "l_x", "l_y", "d_1", "d_2"):
-        table[name] = Quantity(name, (name,), LENGTH, POSITIVE)
-    table["phi"] = Quantity("phi", ("phi",), ANGLE)
-    for name in ("th_p0", "th_10", "th_20", "th_30", "th_40"):
-        table[name] = Quantity(name, (name,), ANGLE)
-    for name in ("k_p", "k_1", "k_2", "k_3", "k_4"):
-        table[name] = Quantity(name, (name,), TORSIONAL_STIFFNESS, NON_NEGATIVE)
-    table["k_rho"] = Quantity("k_rho", ("k_rho",), LINEAR_STIFFNESS, POSITIVE)
-    table["k_c"] = Quantity("k_c", ("k_c_p", "k_c_q"), LINEAR_STIFFNESS, NON_NEGATIVE)
-    for name in ("k_c_p", "k_c_q"):
-        table[name] = Quantity(name, (name,), LINEAR_STIFFNESS, NON_NEGATIVE)
-    for name in ("x_pc", "y_pc", "x_qc", "y_qc"):
-        table[name] = Quantity(name, (name,), LENGTH)
+    for param in PARAMETERS:
+        if param.name == "k_c_p":
+            table["k_c"] = _BOTH_CONTACTS
+        table[param.name] = Quantity(param.name, (param.name,), DIMENSION_OF_UNIT[param.unit],
+                                     param.bound)
     return table
 
 
@@ -103,19 +97,14 @@ QUANTITIES = _quantities()
 
 
 def _aliases() -> dict[str, str]:
-    """Dotted config paths (``stiffness.k_p``, ``object.p_c[0]``) -> canonical name."""
-    sections = {
-        "geometry": ("e", "h", "g", "b", "c", "l_x", "l_y", "d_1", "d_2", "phi"),
-        "rest_angles": ("th_p0", "th_10", "th_20", "th_30", "th_40"),
-        "stiffness": ("k_p", "k_1", "k_2", "k_3", "k_4", "k_rho"),
-        "object": ("k_c", "k_c_p", "k_c_q"),
-    }
-    aliases = {f"{s}.{k}": k for s, keys in sections.items() for k in keys}
-    for point in ("p", "q"):
-        for i, axis in enumerate("xy"):
-            canonical = f"{axis}_{point}c"
-            aliases[f"object.{point}_c[{i}]"] = canonical
-            aliases[f"object.{point}_c.{axis}"] = canonical
+    """Dotted config paths (``stiffness.k_p``, ``object.p_c[0]``, ``object.p_c.x``) -> canonical
+    name, from the config place of each parameter of the schema."""
+    aliases = {"object.k_c": "k_c"}
+    for param in PARAMETERS:
+        aliases[f"{param.section}.{param.key}"] = param.name
+        if param.point:
+            key, index = param.point
+            aliases[f"{param.section}.{key}.{'xy'[index]}"] = param.name
     aliases.update({f"finger.{k}": v for k, v in list(aliases.items())})
     return aliases
 

@@ -15,7 +15,7 @@ import yaml
 from core.config import (
     ANGLE, LENGTH, ConfigError, QuantityError, StudyConfig, load_config, parse_quantity,
 )
-from core.model.design import FingerDesign, paper_design
+from core.model.design import PARAMETERS, POSITIVE, FingerDesign, paper_design
 from tests.conftest import deleting, setting
 
 PAPER = Path(__file__).resolve().parents[1] / "configs" / "paper.yaml"
@@ -329,3 +329,43 @@ def test_is_linkage_file_hands_its_document_to_the_loader_once(tmp_path):
     config_module.is_linkage_file(path)
     path.write_text(path.read_text(encoding="utf-8").replace("points: 201", "points: 11"), encoding="utf-8")
     assert config_module.load_config(path).sweep.points == 11
+
+
+# --- the parameter schema ------------------------------------------------------
+SAMPLE_VALUES = {"m": ("7 mm", 7e-3), "rad": ("90 deg", math.pi / 2),
+                 "N*m/rad": ("3 N*mm/rad", 3e-3), "N/m": ("2 kN/m", 2e3)}
+
+
+def _set_parameter(data: dict, param, text) -> str:
+    """Write ``text`` at the config place of schema parameter ``param``; returns its dotted key."""
+    section = data["finger"][param.section]
+    if param.point:
+        key, index = param.point
+        section[key][index] = text
+        return f"finger.{param.section}.{key}[{index}]"
+    section[param.key] = text
+    return f"finger.{param.section}.{param.key}"
+
+
+@pytest.mark.parametrize("param", PARAMETERS, ids=lambda p: p.name)
+def test_each_schema_parameter_is_read_from_its_config_place_in_its_unit(tmp_path, param):
+    from core.design_map import quantity
+
+    text, si = SAMPLE_VALUES[param.unit]
+    data = paper_data()
+    data["mechanisms"] = {"a": {}}
+    if param.name in ("k_c_p", "k_c_q"):  # the paper's config gives one k_c for both
+        k_c = data["finger"]["object"].pop("k_c")
+        data["finger"]["object"].update(k_c_p=k_c, k_c_q=k_c)
+    key = _set_parameter(data, param, text)
+    design = load_config(write(tmp_path, data)).finger
+    assert getattr(design, param.name) == pytest.approx(si, rel=1e-15)
+    assert quantity(key.removeprefix("finger.")).fields == (param.name,)
+    assert quantity(param.name).dimension.si == param.unit
+    if param.bound is None:
+        return
+    bad = "0 " + text.split()[1] if param.bound == POSITIVE else "-" + text
+    _set_parameter(data, param, bad)
+    with pytest.raises(ConfigError) as info:
+        load_config(write(tmp_path, data))
+    assert info.value.key == key and "must be positive" in str(info.value)

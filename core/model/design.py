@@ -10,7 +10,7 @@ Glossary (paper symbol -> field): see ``core/model/__init__.py``.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
@@ -31,6 +31,38 @@ I_COS_GA, I_SIN_GA, I_COS_B, I_SIN_B = range(37, 41)
 N_PARAMS = 41
 
 
+#: Sign conditions of a parameter (``Parameter.bound``).
+POSITIVE, NON_NEGATIVE = "positive", "non-negative"
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """One primary quantity of the design vector, as ``FingerDesign`` declares it.
+
+    ``unit`` is its SI unit as text ("m", "rad", "N*m/rad", "N/m"; ``core.config``
+    reads it), ``bound`` its sign condition (POSITIVE, NON_NEGATIVE or None), and
+    ``section``/``key`` where a config states it: ``object`` / ``p_c[0]`` is the
+    first coordinate of the point ``p_c``.
+    """
+
+    name: str
+    unit: str
+    bound: str | None
+    section: str
+    key: str
+
+    @property
+    def point(self) -> tuple[str, int] | None:
+        """(point key, coordinate index) of a coordinate of a point, else None."""
+        key, bracket, index = self.key.partition("[")
+        return (key, int(index.rstrip("]"))) if bracket else None
+
+
+def _parameter(unit: str, section: str, bound: str | None = None, key: str | None = None):
+    """A ``FingerDesign`` field with its ``Parameter`` data (the field's name is the key by default)."""
+    return field(metadata={"unit": unit, "section": section, "bound": bound, "key": key})
+
+
 @dataclass(frozen=True)
 class FingerDesign:
     """One finger and the object it grasps, in SI units and radians.
@@ -41,35 +73,39 @@ class FingerDesign:
     Torsional stiffnesses [N*m/rad]: k_p (joint th_p), k_1 .. k_4 (four-bar joints).
     Linear stiffnesses [N/m]: k_rho (actuator spring), k_c_p and k_c_q (object at
     contact p and q; the paper uses one k_c for both).
+
+    The fields are the parameter schema, written once: their order is the design
+    vector's (the I_* indices), and each carries its unit, sign bound and config
+    place (``PARAMETERS``), which ``core.config`` and ``core.design_map`` read.
     """
 
-    e: float
-    h: float
-    g: float
-    b: float
-    c: float
-    l_x: float
-    l_y: float
-    d_1: float
-    d_2: float
-    phi: float
-    k_p: float
-    k_1: float
-    k_2: float
-    k_3: float
-    k_4: float
-    k_rho: float
-    k_c_p: float
-    k_c_q: float
-    th_p0: float
-    th_10: float
-    th_20: float
-    th_30: float
-    th_40: float
-    x_pc: float
-    y_pc: float
-    x_qc: float
-    y_qc: float
+    e: float = _parameter("m", "geometry", POSITIVE)
+    h: float = _parameter("m", "geometry", POSITIVE)
+    g: float = _parameter("m", "geometry", POSITIVE)
+    b: float = _parameter("m", "geometry", POSITIVE)
+    c: float = _parameter("m", "geometry", POSITIVE)
+    l_x: float = _parameter("m", "geometry", POSITIVE)
+    l_y: float = _parameter("m", "geometry", POSITIVE)
+    d_1: float = _parameter("m", "geometry", POSITIVE)
+    d_2: float = _parameter("m", "geometry", POSITIVE)
+    phi: float = _parameter("rad", "geometry")
+    k_p: float = _parameter("N*m/rad", "stiffness", NON_NEGATIVE)
+    k_1: float = _parameter("N*m/rad", "stiffness", NON_NEGATIVE)
+    k_2: float = _parameter("N*m/rad", "stiffness", NON_NEGATIVE)
+    k_3: float = _parameter("N*m/rad", "stiffness", NON_NEGATIVE)
+    k_4: float = _parameter("N*m/rad", "stiffness", NON_NEGATIVE)
+    k_rho: float = _parameter("N/m", "stiffness", POSITIVE)
+    k_c_p: float = _parameter("N/m", "object", NON_NEGATIVE)
+    k_c_q: float = _parameter("N/m", "object", NON_NEGATIVE)
+    th_p0: float = _parameter("rad", "rest_angles")
+    th_10: float = _parameter("rad", "rest_angles")
+    th_20: float = _parameter("rad", "rest_angles")
+    th_30: float = _parameter("rad", "rest_angles")
+    th_40: float = _parameter("rad", "rest_angles")
+    x_pc: float = _parameter("m", "object", key="p_c[0]")
+    y_pc: float = _parameter("m", "object", key="p_c[1]")
+    x_qc: float = _parameter("m", "object", key="q_c[0]")
+    y_qc: float = _parameter("m", "object", key="q_c[1]")
 
     def as_vector(self) -> np.ndarray:
         """Pack into the kernels' ``float64[N_PARAMS]`` layout, derived constants filled."""
@@ -86,8 +122,13 @@ class FingerDesign:
         return cls(*(float(x) for x in p[:N_PRIMARY]))
 
 
-PRIMARY_NAMES = tuple(f.name for f in fields(FingerDesign))
+#: The parameter schema: every primary quantity in design-vector order.
+PARAMETERS = tuple(Parameter(f.name, f.metadata["unit"], f.metadata["bound"], f.metadata["section"],
+                             f.metadata["key"] or f.name) for f in fields(FingerDesign))
+PRIMARY_NAMES = tuple(p.name for p in PARAMETERS)
 assert len(PRIMARY_NAMES) == N_PRIMARY
+# The kernels' indices name the fields in their order: I_KCP is k_c_p's, I_THP0 th_p0's, ...
+assert all(globals()["I_" + name.replace("_", "").upper()] == i for i, name in enumerate(PRIMARY_NAMES))
 
 
 def complete(p: np.ndarray) -> None:
