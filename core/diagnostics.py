@@ -34,7 +34,7 @@ from .model import ksm
 from .model.api import COLUMN_UNITS, Sweep, design_vector, ksm_sweep, rest_configuration
 from .model.errors import ModelError, WorkspaceExit
 from .model.mechanism import NO_CONTACT, event_values, fill_springs, four_bar_workspace, new_workspace
-from .model.qg2011 import actuator_length
+from .model.mechanism import actuator_length
 
 SEQUENTIAL_TOL_RAD = 1e-3  # [rad] th_q change before the first contact below which closing is sequential
 SIMULTANEOUS_RATIO = 0.5  # |d th_q| / |d th_p| before the first contact from which closing is simultaneous

@@ -13,9 +13,9 @@ from .jit import njit
 
 from .ksm import C_LQ, C_RHO0, C_STATE, C_TH1, C_THP
 from .mechanism import (
-    BOTH_CONTACTS, FIRST_CONTACT, N_PSI, event_values, fill_kinematics, fill_springs, new_workspace,
+    BOTH_CONTACTS, FIRST_CONTACT, N_PSI, distal_angle, event_values, fill_kinematics, fill_springs,
+    new_workspace, second_contact_angle,
 )
-from .qg2011 import distal_angle, second_contact_angle
 from .statics import (
     actuator_torque, borrowed, ejection_normal_forces_into, local_contact_forces, residual_into,
 )

@@ -52,10 +52,9 @@ from .jit import njit
 from . import qsm
 from .ksm import C_LQ, C_RHO0, C_STATE, C_TH1, C_THP, OK, OUT_OF_WORKSPACE, _write_row
 from .mechanism import (
-    BOTH_CONTACTS, FIRST_CONTACT, NO_CONTACT, contact_rule, event_index, event_values,
-    fill_kinematics, fill_springs, four_bar_workspace, frozen_l_q, new_workspace, state_after,
+    BOTH_CONTACTS, FIRST_CONTACT, NO_CONTACT, contact_rule, distal_angle, event_index, event_values,
+    fill_kinematics, fill_springs, four_bar, four_bar_workspace, frozen_l_q, new_workspace, state_after,
 )
-from .qg2011 import distal_angle, four_bar
 from .statics import borrowed, residual_into
 from .stiffness import stiffness_into, transmission_from_stiffness, transmission_from_workspace
 from .variant_names import DEFAULT_VARIANT, VARIANT_DESCRIPTIONS, VARIANTS, canonical_variant  # noqa: F401
