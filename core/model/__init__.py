@@ -3,9 +3,12 @@
 Pure computation (numpy, numba or plain Python, ``jit``): no configuration parsing, units library,
 file I/O or printing. Modules:
 
-- ``design``    the design vector (geometry, stiffnesses, object) and ``FingerDesign``
-- ``qg2011``    everything specific to the paper's finger (Eqs. 12-18, Sect. 3.3.1)
-- ``mechanism`` the single binding of the solvers to a finger module
+- ``design``    the design vector (geometry, stiffnesses, object) and ``FingerDesign``, whose
+                fields are the parameter schema (``PARAMETERS``: order, unit, bound, config key)
+- ``qg2011``    everything specific to the paper's finger (Eqs. 12-18, Sect. 3.3.1): the provider
+- ``mechanism`` the single binding of the solvers to a provider, and the list of what one gives
+- ``workspace`` the names (W_*, K_*, VEC_*) by which every module indexes the workspace
+- ``dense``     the small dense solve of Newton, T and Eq. 22 for any number of unknowns
 - ``statics``   S = tau_psi + G^T tau_lambda + H^T tau_rho - J^T f (Eqs. 2, 19, 21, 22), energy V
 - ``stiffness`` K_psi, K_l, K_rho, K_Et, K_En, K_M, T (Eqs. 7, 11, 23-25, Sect. 3.2.6)
 - ``ksm``       kinemastatic model: Newton + continuation + located contact events
