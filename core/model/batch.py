@@ -31,7 +31,9 @@ import numpy as np
 from . import api, ksm
 from .design import N_PARAMS
 from .jit import get_num_threads, njit, prange
-from .mechanism import N_PSI, NO_CONTACT, fill_kinematics, fill_springs, new_workspace, rest_configuration_into
+from .mechanism import (
+    N_PSI, NO_CONTACT, fill_kinematics, fill_springs, new_workspace, rest_configuration_into,
+)
 from .statics import borrowed
 from .workspace import W_RHO
 

@@ -77,7 +77,8 @@ def newton_once(psi, rho0, p, l_q, ws, S, T):
     No line search: the corrector is a single full step. ``ws`` holds the
     springs of the current contact state. The same K_M also gives ``T`` =
     K_M^-1 k_rho H^T at the configuration before the update (the tangent of
-    the next step, Eqs. 7, 11). Returns a status code.
+    the next step, Eqs. 7, 11). ``S`` is scratch (it ends holding K_M^-1 S).
+    Returns a status code.
     """
     if not fill_kinematics(psi[0], psi[1], p, l_q, ws):
         return OUT_OF_WORKSPACE
