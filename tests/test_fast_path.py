@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from core.model import api, batch, ksm, points, stiffness
-from core.model.design import I_K1, I_KRHO, paper_design
+from core.model.design import I_K1, I_KRHO, I_L, paper_design
 from core.model.errors import EquilibriumNotFound, WorkspaceExit
 from core.model.qg2011 import four_bar_workspace
 from core.model.stepper import QSMStepper
@@ -217,7 +217,7 @@ def test_predictor_with_newtons_last_stiffness_is_as_good_as_the_exact_tangent(m
         compared += 1
     assert compared > 50
     assert iterations["reused"] == iterations["exact"]
-    tol = ksm.RESIDUAL_TOL * p[I_KRHO] * rows[:, ksm.C_RHO0] * p[ksm.I_L]
+    tol = ksm.RESIDUAL_TOL * p[I_KRHO] * rows[:, ksm.C_RHO0] * p[I_L]
     assert np.all(rows[:, ksm.C_RES] <= tol)
 
 
