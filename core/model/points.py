@@ -11,12 +11,16 @@ import numpy as np
 
 from .jit import njit
 
-from .design import I_KRHO
 from .ksm import C_LQ, C_RHO0, C_STATE, C_TH1, C_THP
-from .mechanism import event_values, fill_kinematics, fill_springs, new_workspace
-from .qg2011 import distal_angle, second_contact_angle
-from .statics import borrowed, ejection_normal_forces_into, local_contact_forces, residual_into
+from .mechanism import (
+    BOTH_CONTACTS, FIRST_CONTACT, N_PSI, distal_angle, event_values, fill_kinematics, fill_springs,
+    new_workspace, second_contact_angle,
+)
+from .statics import (
+    actuator_torque, borrowed, ejection_normal_forces_into, local_contact_forces, residual_into,
+)
 from .stiffness import stiffness_terms_into, transmission_from_stiffness
+from .workspace import K_M, W_LAM, W_RHO, W_X
 
 # name -> unit, in column order of ``evaluate``'s output.
 DERIVED_COLUMNS = {
@@ -54,24 +58,24 @@ def _evaluate(rows, p, out, ws, vecs):
         fill_springs(p, state, ws)
         if not fill_kinematics(psi[0], psi[1], p, l_q, ws):
             continue
-        lam, rho, x = ws[0], ws[3], ws[6]
+        lam, rho, x = ws[W_LAM], ws[W_RHO], ws[W_X]
         o = out[r]
         o[0], o[1], o[2], o[3] = rho[0], lam[0], lam[1], lam[2]
         o[4] = distal_angle(lam[0], p)
         o[5] = second_contact_angle(psi[0], p)
-        o[6] = p[I_KRHO] * (rho[0] - rho0)
+        o[6] = actuator_torque(rho0, ws)
         o[7], o[8], o[9], o[10] = x[0, 0], x[0, 1], x[1, 0], x[1, 1]
         local_contact_forces(ws, f_t, f_n)
         o[11], o[12], o[13], o[14] = f_t[0], f_n[0], f_t[1], f_n[1]
-        if state >= 1:
+        if state >= FIRST_CONTACT:
             ejection_normal_forces_into(psi, rho0, ws, state, f_eq)
             o[15] = -f_eq[0]
-            if state >= 2:
+            if state >= BOTH_CONTACTS:
                 o[16] = -f_eq[1]
         o[17], o[18] = event_values(psi[0], psi[1], p)
         residual_into(psi, rho0, ws, S)
         o[19], o[20] = S[0], S[1]
-        K = stiffness_terms_into(rho0, ws)[5]
+        K = stiffness_terms_into(rho0, ws)[K_M]
         o[21], o[22], o[23] = K[0, 0], K[0, 1], K[1, 1]
         transmission_from_stiffness(K, ws, T)
         o[24], o[25] = T[0], T[1]
@@ -80,7 +84,7 @@ def _evaluate(rows, p, out, ws, vecs):
 @njit(cache=True)
 def stiffness_terms_rows(rows, p):
     """(n, 5, 2, 2) array of K_psi, K_l, K_rho, K_Et, K_En [N*m/rad] for each row."""
-    out = np.full((rows.shape[0], 5, 2, 2), np.nan)
+    out = np.full((rows.shape[0], K_M, N_PSI, N_PSI), np.nan)  # the terms before their sum K_M
     _stiffness_terms_rows(rows, p, out, new_workspace())
     return out
 
@@ -95,7 +99,7 @@ def _stiffness_terms_rows(rows, p, out, ws):
         if not fill_kinematics(rows[r, C_THP], rows[r, C_TH1], p, l_q, ws):
             continue
         terms = stiffness_terms_into(rho0, ws)
-        for t in range(5):
-            for i in range(2):
-                for j in range(2):
+        for t in range(K_M):
+            for i in range(N_PSI):
+                for j in range(N_PSI):
                     out[r, t, i, j] = terms[t, i, j]
