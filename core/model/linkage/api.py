@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from core.model.errors import LinkageEquilibriumNotFound, LinkageWorkspaceExit
-from . import ksm, qsm
+from . import ksm, qsm, qsm_variants
 from .arrays import Linkage, new_work
 from .kinematics import configure
 from .statics import joint_angle, spring_length, statics_into, transmission_into
@@ -71,17 +71,44 @@ def statics_at(lk: Linkage, q, contact_state, contact_pt, u, mode_sign: float):
     return V, wk.S.copy(), wk.K.copy(), T
 
 
+def work_from_row(lk: Linkage, row: np.ndarray):
+    """(``Work``, psi) at a sweep row (``ksm.R_*``): its q, contact states and material points."""
+    m, C = lk.tj_parent.shape[0], lk.ct_body.shape[0]
+    q = row[ksm.R_Q:ksm.R_Q + m]
+    mask = int(row[ksm.R_STATE])
+    wk = start_work(lk, q, [(mask >> c) & 1 for c in range(C)])
+    wk.contact_pt[:] = row[ksm.R_Q + m:ksm.R_Q + m + 2 * C].reshape(C, 2)
+    return wk, np.ascontiguousarray(q[lk.psi_idx])
+
+
 def qsm_rows(lk: Linkage, start_row: np.ndarray, mode_sign: float, us) -> np.ndarray:
     """The paper's QSM rows along ``us`` from a KSM row at us[0] (its q, states, contact points)."""
     us = np.ascontiguousarray(us, dtype=np.float64)
-    m, C = lk.tj_parent.shape[0], lk.ct_body.shape[0]
-    q = start_row[ksm.R_Q:ksm.R_Q + m]
-    mask = int(start_row[ksm.R_STATE])
-    wk = start_work(lk, q, [(mask >> c) & 1 for c in range(C)])
-    wk.contact_pt[:] = start_row[ksm.R_Q + m:ksm.R_Q + m + 2 * C].reshape(C, 2)
+    wk, psi0 = work_from_row(lk, start_row)
     out = np.zeros((us.size, ksm.row_width(lk)))
-    psi0 = np.ascontiguousarray(q[lk.psi_idx])
     n, status, k = qsm.sweep(lk, wk, us, psi0, mode_sign, out)
     if status != ksm.OK:
         _raise_for(status, float(us[min(k, us.size - 1)]), lk)
+    return out[:n].copy()
+
+
+def qsm_variant_rows(lk: Linkage, start_row: np.ndarray, mode_sign: float, us,
+                     variant: str = qsm_variants.DEFAULT_VARIANT) -> np.ndarray:
+    """Rows of a QSM variant (``qsm_variants``; "paper" is ``qsm_rows``) along ``us`` from a
+    KSM row at us[0]. Events (variants with "event") are located to ``ksm.EVENT_TOL``
+    of the sweep's range, as the exact KSM locates its own."""
+    key = qsm_variants.canonical_variant(variant)
+    if key == qsm_variants.DEFAULT_VARIANT:
+        return qsm_rows(lk, start_row, mode_sign, us)
+    us = np.ascontiguousarray(us, dtype=np.float64)
+    event, heun, corrector = qsm_variants.VARIANT_FLAGS[key]
+    span = abs(us[-1] - us[0]) if us.size > 1 else 1.0
+    wk, psi0 = work_from_row(lk, start_row)
+    out = np.zeros((us.size + MAX_EVENT_ROWS, ksm.row_width(lk)))
+    n, status, k = qsm_variants.variant_sweep(lk, wk, us, psi0, float(mode_sign), event, heun, corrector,
+                                              ksm.EVENT_TOL * span, out)
+    if status != ksm.OK:
+        _raise_for(status, float(us[min(k, us.size - 1)]), lk)
+    if n > out.shape[0]:
+        raise LinkageEquilibriumNotFound(float(us[-1]), f"QSM variant {key!r}: more contact events than rows")
     return out[:n].copy()
