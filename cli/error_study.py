@@ -76,9 +76,7 @@ def command(config, mechanism, steps, variants, variant_runs, out, overwrite):
 
     if config is not None and is_linkage_file(config):
         from cli import linkage
-        if variants:
-            raise click.UsageError("--variants: a linkage config runs the paper's QSM only")
-        return linkage.error_study(config, mechanism, steps, out, overwrite)
+        return linkage.error_study(config, mechanism, steps, variants, variant_runs, out, overwrite)
     paper_steps(steps)
     folder, overwrite = resolve_output(out, overwrite)
     cfg = load_config(config if config is not None else default_config_path())

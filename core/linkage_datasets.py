@@ -31,6 +31,8 @@ _OPEN, _TOUCH = (0.85, 0.15, 0.15, 1.0), (0.1, 0.7, 0.2, 1.0)
 
 def _arrow_type(values: np.ndarray) -> pa.DataType:
     kind = np.asarray(values).dtype.kind
+    if kind in "US":
+        return pa.string()
     return pa.bool_() if kind == "b" else (pa.int64() if kind in "iu" else pa.float64())
 
 

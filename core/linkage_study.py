@@ -30,7 +30,14 @@ import yaml
 from core.config import ConfigError
 from core.linkage_config import COMMANDS, CompiledLinkage, LinkageStudyConfig
 from core.model.errors import ModelError, WorkspaceExit
-from core.studies import StudyFailed, StudyInputError, machine_info, step_label, tool_version
+from core.model.variant_names import DEFAULT_VARIANT as PAPER_VARIANT
+from core.studies import (StudyFailed, StudyInputError, canonical_variants, machine_info, step_label,
+                          tool_version)
+from core.variant_study import fit_order
+
+#: [rad] errors below this are at the generic KSM reference's own accuracy (each point is
+#: polished to round-off, ~1e-12 rad): left out of the fitted orders of the variants.
+ERROR_FLOOR_RAD = 1e-11
 
 _UNIT = {"rho0": "m", "angle0": "rad", "torque": "N*m"}
 _ACT = {"prismatic": (("rho", "m", "actuator length rho"), ("tau_rho", "N", "actuator force k_rho (rho - rho0)")),
@@ -62,6 +69,7 @@ class LinkageRun:
     rows: np.ndarray
     columns: dict                 # name -> (values, unit, description)
     step: float | None = None
+    variant: str | None = None    # QSM variant (core.model.variant_names.VARIANTS)
     timings: dict = field(default_factory=dict)
     diagnostics: dict | None = None
 
@@ -155,32 +163,76 @@ def run_ksm(cfg: LinkageStudyConfig, mechanism: str, *, exact: bool = True) -> L
     return run
 
 
-def run_qsm(cfg: LinkageStudyConfig, mechanism: str, step: float) -> LinkageRun:
-    """The paper's QSM of ``mechanism`` at ``step`` from the KSM start, with the exact
-    KSM at every QSM point as reference (``ksm_*`` and ``err_*`` columns)."""
-    from core.model.linkage import api
-
-    cl = cfg.mechanisms[mechanism]
+def qsm_grid(cfg: LinkageStudyConfig, step: float) -> np.ndarray:
+    """The command grid of a QSM run at ``step``: the config's sweep range in equal steps."""
     sw = cfg.sweep
     span = sw.stop - sw.start
     count = int(round(abs(span) / step))
     if count < 1:
         raise StudyInputError(f"QSM step {step:g} does not fit in the sweep of {cfg.path}")
-    grid = sw.start + math.copysign(step, span) * np.arange(count + 1)
+    return sw.start + math.copysign(step, span) * np.arange(count + 1)
+
+
+def qsm_run_name(cfg: LinkageStudyConfig, mechanism: str, step: float, variant: str = PAPER_VARIANT) -> str:
+    """File stem of a QSM run: qsm_<m>_<step>, with _<variant> for another variant than the paper's."""
+    stem = f"qsm_{mechanism}_{_step_label(cfg, step)}"
+    return stem if variant == PAPER_VARIANT else f"{stem}_{variant}"
+
+
+def run_qsm(cfg: LinkageStudyConfig, mechanism: str, step: float, variant: str = PAPER_VARIANT) -> LinkageRun:
+    """The QSM ``variant`` (default: the paper's) of ``mechanism`` at ``step`` from the KSM
+    start, with the exact KSM at every QSM point as reference (``ksm_*`` and ``err_*``)."""
+    return run_qsm_variants(cfg, mechanism, step, [variant])[0]
+
+
+def run_qsm_variants(cfg: LinkageStudyConfig, mechanism: str, step: float,
+                     variants=(PAPER_VARIANT,)) -> list[LinkageRun]:
+    """One QSM run per variant (``core.model.linkage.qsm_variants``) at ``step``, all from
+    the same KSM start and each with the exact KSM at its rows as reference: the KSM
+    along the grid (computed once) at the grid rows and, at each row of a located event,
+    the KSM at that command. Each run's compute time is measured on its own."""
+    from core.model.linkage import api
+
+    cl = cfg.mechanisms[mechanism]
+    grid = qsm_grid(cfg, step)
     ref_rows, ref_s = _model_call(cfg, mechanism, "ksm", api.ksm_rows, cl.linkage, cl.q_closed,
                                   cl.mode_sign, grid, exact=True)
     ref_rows = ref_rows[ref_rows[:, 1] == 0.0]
-    rows, seconds = _model_call(cfg, mechanism, "qsm", api.qsm_rows, cl.linkage, ref_rows[0],
-                                cl.mode_sign, grid)
-    cols = run_columns(cfg, cl, rows)
-    ref = run_columns(cfg, cl, ref_rows)
-    for name in [f"angle_{j}" for j in cl.names.joints] + [f"phalanx_{b}" for b in cl.names.phalanges]:
-        values, unit, desc = ref[name]
-        cols[f"ksm_{name}"] = (values, unit, f"exact KSM: {desc}")
-        cols[f"err_{name}"] = (cols[name][0] - values, unit, f"QSM - KSM: {desc}")
-    label = _step_label(cfg, step)
-    return LinkageRun("qsm", mechanism, f"qsm_{mechanism}_{label}", rows, cols, step=step,
-                      timings={"compute_s": seconds, "reference_s": ref_s, "points": int(rows.shape[0])})
+    runs = []
+    for variant in variants:
+        rows, seconds = _model_call(cfg, mechanism, f"qsm-{variant}", api.qsm_variant_rows, cl.linkage,
+                                    ref_rows[0], cl.mode_sign, grid, variant)
+        reference = _reference_at_rows(cfg, mechanism, rows, ref_rows)
+        cols = run_columns(cfg, cl, rows)
+        ref = run_columns(cfg, cl, reference)
+        for name in [f"angle_{j}" for j in cl.names.joints] + [f"phalanx_{b}" for b in cl.names.phalanges]:
+            values, unit, desc = ref[name]
+            cols[f"ksm_{name}"] = (values, unit, f"exact KSM: {desc}")
+            cols[f"err_{name}"] = (cols[name][0] - values, unit, f"QSM - KSM: {desc}")
+        runs.append(LinkageRun("qsm", mechanism, qsm_run_name(cfg, mechanism, step, variant), rows, cols,
+                               step=step, variant=variant,
+                               timings={"compute_s": seconds, "reference_s": ref_s,
+                                        "points": int(rows.shape[0])}))
+    return runs
+
+
+def _reference_at_rows(cfg, mechanism, rows: np.ndarray, grid_ref: np.ndarray) -> np.ndarray:
+    """The exact KSM rows at every row of a QSM run (``run_qsm_variants``)."""
+    from core.model.linkage import api
+
+    events = rows[:, 1] == 1.0
+    if not events.any():
+        return grid_ref
+    cl = cfg.mechanisms[mechanism]
+    at = np.concatenate([grid_ref[:1, 0], rows[events, 0]])
+    extra, _ = _model_call(cfg, mechanism, "ksm", api.ksm_rows, cl.linkage, cl.q_closed, cl.mode_sign,
+                           at, exact=True)
+    extra = extra[extra[:, 1] == 0.0]
+    if extra.shape[0] != at.size or not np.array_equal(extra[:, 0], at):
+        raise StudyFailed(str(cfg.path), mechanism, "ksm", _Described("the KSM reference missed a QSM event row"))
+    out = np.empty_like(rows)
+    out[~events], out[events] = grid_ref, extra[1:]
+    return out
 
 
 def _step_label(cfg: LinkageStudyConfig, step: float) -> str:
@@ -271,6 +323,8 @@ def _entry(cfg, study, fmt, run: LinkageRun, **extra):
            "tool_version": tool_version(), "kind": run.kind, "mechanism": run.mechanism,
            "model": run.kind, "step": run.step, "step_label": _step_label(cfg, run.step) if run.step else None,
            "rows": len(run), "timings": run.timings, "linkage": True}
+    if run.kind == "qsm":
+        out["variant"] = run.variant
     if run.diagnostics is not None:
         out["diagnostics"] = run.diagnostics
     return {**out, **extra}
@@ -282,7 +336,7 @@ def write_run(session, cfg: LinkageStudyConfig, run: LinkageRun, study: str, mac
 
     config_yaml = yaml.safe_dump(cfg.resolved, sort_keys=False)
     prov = _provenance(cfg, study, {"run": {"kind": run.kind, "mechanism": run.mechanism,
-                                            "step": run.step, "rows": len(run)},
+                                            "step": run.step, "variant": run.variant, "rows": len(run)},
                                     "timings": run.timings, "machine": machine or machine_info()})
     name = f"{run.name}.parquet"
     write_linkage_parquet(session.stage(name), run.columns, config_yaml=config_yaml, provenance=prov,
@@ -321,7 +375,9 @@ def select_mechanisms(cfg: LinkageStudyConfig, names=None) -> list[str]:
     return names
 
 
-def planned_runs(cfg, mechanisms, model, steps, exact) -> list[str]:
+def planned_runs(cfg, mechanisms, model, steps, exact, variants=(PAPER_VARIANT,)) -> list[str]:
+    """File stems of the runs of a sweep (or error study): KSM per mechanism, or QSM per
+    mechanism, step and variant."""
     names = select_mechanisms(cfg, mechanisms)
     if model == "ksm":
         return [f"ksm_{m}" + ("" if exact else "_paper") for m in names]
@@ -331,16 +387,17 @@ def planned_runs(cfg, mechanisms, model, steps, exact) -> list[str]:
     labels = [_step_label(cfg, s) for s in steps]
     if len(set(labels)) != len(labels):
         raise StudyInputError(f"two QSM steps have the same file name: {', '.join(labels)}")
-    return [f"qsm_{m}_{lab}" for m in names for lab in labels]
+    return [qsm_run_name(cfg, m, s, v) for m in names for s in steps for v in variants]
 
 
 def sweep_study(cfg: LinkageStudyConfig, out, *, mechanisms=None, model="ksm", steps=None,
-                exact=True, overwrite=False, progress=None):
-    """Every run of the sweep, written as Parquet + MCAP with the manifest in ``out``.
-    Returns the manifest entries."""
+                exact=True, overwrite=False, progress=None, variant=None):
+    """Every run of the sweep, written as Parquet + MCAP with the manifest in ``out``;
+    a QSM sweep runs ``variant`` (default: the paper's). Returns the manifest entries."""
     from core.output import OutputSession
 
-    stems = planned_runs(cfg, mechanisms, model, steps, exact)
+    variant = canonical_variants([variant or PAPER_VARIANT])[0]
+    stems = planned_runs(cfg, mechanisms, model, steps, exact, [variant])
     files = [f"{s}.{ext}" for s in stems for ext in ("parquet", "mcap")]
     machine = machine_info()
     from core import kernels
@@ -348,11 +405,13 @@ def sweep_study(cfg: LinkageStudyConfig, out, *, mechanisms=None, model="ksm", s
     study = {"study": "sweep", "model": model, "linkage": True, "kernels": kernels.mode(),
              "config_path": str(cfg.path), "config_sha256": cfg.sha256, "tool_version": tool_version(),
              "machine": machine}
+    if model == "qsm":
+        study["variant"] = variant
     with OutputSession(Path(out), overwrite, study) as session:
         session.claim(files)
         for m in select_mechanisms(cfg, mechanisms):
             runs = [run_ksm(cfg, m, exact=exact)] if model == "ksm" else \
-                [run_qsm(cfg, m, s) for s in (steps or cfg.qsm_steps)]
+                [run_qsm(cfg, m, s, variant) for s in (steps or cfg.qsm_steps)]
             for run in runs:
                 if progress:
                     progress(f"computed {run.name}")
@@ -363,48 +422,156 @@ def sweep_study(cfg: LinkageStudyConfig, out, *, mechanisms=None, model="ksm", s
         return session.entries
 
 
+#: Columns of ``variants_<m>.parquet``, one row per (step, variant); the phalanx errors
+#: (``max_abs_err_phalanx_<b>``, ``end_abs_err_phalanx_<b>``) follow per phalanx.
+VARIANT_SUMMARY = {
+    "variant": ("", "QSM variant (core.model.variant_names.VARIANTS); paper = the paper's algorithm"),
+    "steps": ("1", "QSM steps of the run (grid points - 1)"),
+    "rows": ("1", "rows of the run, located contact events included"),
+    "events": ("1", "contact events located inside a step (variants with event), written as rows"),
+    "newton_iterations": ("1", "corrector Newton iterations of the run (0 without corrector)"),
+    "max_abs_err_phalanx": ("rad", "largest |QSM - KSM| of any phalanx angle over the grid rows"),
+    "fitted_order": ("1", "observed order: least-squares slope of log max_abs_err_phalanx against log "
+                          f"step over this variant's steps, errors above {ERROR_FLOOR_RAD:g} rad only; "
+                          "NaN when fewer than two remain"),
+}
+
+
 def error_study(cfg: LinkageStudyConfig, out, *, mechanism=None, steps=None, overwrite=False,
-                progress=None):
+                progress=None, variants=None, variant_runs=True):
     """The QSM at each step against the exact KSM (Fig. 6 for any linkage): one run per step
-    and a summary ``error_<m>.parquet`` (max |QSM - KSM| of every joint and phalanx angle)."""
-    from core.linkage_datasets import write_linkage_parquet
+    (and per variant) and a summary ``error_<m>.parquet`` of the paper's QSM (max |QSM - KSM|
+    of every joint and phalanx angle); with ``variants``, also ``variants_<m>.parquet`` (one
+    row per step and variant: errors, events, iterations and fitted order, its measured
+    wall times in the provenance and the manifest). ``variant_runs`` False writes the runs
+    of the paper's QSM only. Returns (manifest entries, error columns, variant columns or None)."""
     from core.output import OutputSession
 
     m = mechanism or next(iter(cfg.mechanisms))
     select_mechanisms(cfg, [m])
     steps = list(steps or cfg.qsm_steps)
-    stems = planned_runs(cfg, [m], "qsm", steps, True)
-    files = [f"{s}.{ext}" for s in stems for ext in ("parquet", "mcap")] + [f"error_{m}.parquet"]
+    names = canonical_variants(variants or [PAPER_VARIANT])
+    written = [v for v in names if variant_runs or v == PAPER_VARIANT]
+    stems = planned_runs(cfg, [m], "qsm", steps, True, written)
+    files = [f"{s}.{ext}" for s in stems for ext in ("parquet", "mcap")]
+    files += [f"error_{m}.parquet"] * (PAPER_VARIANT in names) + [f"variants_{m}.parquet"] * bool(variants)
     machine = machine_info()
     study = {"study": "error-study", "mechanism": m, "linkage": True, "config_path": str(cfg.path),
-             "config_sha256": cfg.sha256, "tool_version": tool_version(), "machine": machine}
-    summary = {"step": [], "points": [], "compute_s": []}
+             "config_sha256": cfg.sha256, "tool_version": tool_version(), "machine": machine,
+             "variants": names}
+    paper, records = [], []
     with OutputSession(Path(out), overwrite, study) as session:
         session.claim(files)
         for s in steps:
-            run = run_qsm(cfg, m, s)
-            if progress:
-                progress(f"computed {run.name}")
-            write_run(session, cfg, run, "error-study", machine)
-            summary["step"].append(s)
-            summary["points"].append(len(run))
-            summary["compute_s"].append(run.timings["compute_s"])
-            for name, (values, unit, desc) in run.columns.items():
-                if name.startswith("err_"):
-                    summary.setdefault(f"max_abs_{name}", []).append(float(np.nanmax(np.abs(values))))
-        unit = command_unit(cfg)
-        cols = {"step": (np.array(summary.pop("step")), unit, "QSM increment of the command"),
-                "points": (np.array(summary.pop("points"), np.int64), "1", "QSM points"),
-                "compute_s": (np.array(summary.pop("compute_s")), "s", "measured wall time of the QSM run (provenance)")}
-        for name, values in summary.items():
-            cols[name] = (np.array(values), "rad", f"largest |QSM - KSM| of {name[len('max_abs_err_'):]} over the run")
-        name = f"error_{m}.parquet"
-        write_linkage_parquet(session.stage(name), cols, config_yaml=yaml.safe_dump(cfg.resolved, sort_keys=False),
-                              provenance=_provenance(cfg, "error-study", {"machine": machine}))
-        session.add(name, {"format": "parquet", "study": "error-study", "kind": "error", "mechanism": m,
-                           "rows": len(steps), "config_sha256": cfg.sha256, "linkage": True})
+            for run in run_qsm_variants(cfg, m, s, names):
+                if progress:
+                    progress(f"computed {run.name}")
+                if run.variant in written:
+                    write_run(session, cfg, run, "error-study", machine)
+                if run.variant == PAPER_VARIANT:
+                    paper.append(run)
+                records.append(_variant_record(cfg, m, run))
+        cols = _write_error_summary(session, cfg, m, paper, machine) if paper else None
+        vcols = _write_variant_summary(session, cfg, m, records, machine) if variants else None
         session.commit()
-        return session.entries, cols
+        return session.entries, cols, vcols
+
+
+def _error_columns(cfg, runs) -> dict:
+    summary = {"step": [], "points": [], "compute_s": []}
+    for run in runs:
+        summary["step"].append(run.step)
+        summary["points"].append(len(run))
+        summary["compute_s"].append(run.timings["compute_s"])
+        for name, (values, unit, desc) in run.columns.items():
+            if name.startswith("err_"):
+                summary.setdefault(f"max_abs_{name}", []).append(float(np.nanmax(np.abs(values))))
+    unit = command_unit(cfg)
+    cols = {"step": (np.array(summary.pop("step")), unit, "QSM increment of the command"),
+            "points": (np.array(summary.pop("points"), np.int64), "1", "QSM points"),
+            "compute_s": (np.array(summary.pop("compute_s")), "s", "measured wall time of the QSM run (provenance)")}
+    for name, values in summary.items():
+        cols[name] = (np.array(values), "rad", f"largest |QSM - KSM| of {name[len('max_abs_err_'):]} over the run")
+    return cols
+
+
+def _write_error_summary(session, cfg, m, runs, machine) -> dict:
+    """Stage ``error_<m>.parquet`` (one row per step of the paper's QSM); returns its columns."""
+    from core.linkage_datasets import write_linkage_parquet
+
+    cols = _error_columns(cfg, runs)
+    name = f"error_{m}.parquet"
+    write_linkage_parquet(session.stage(name), cols, config_yaml=yaml.safe_dump(cfg.resolved, sort_keys=False),
+                          provenance=_provenance(cfg, "error-study", {"machine": machine}))
+    session.add(name, {"format": "parquet", "study": "error-study", "kind": "error", "mechanism": m,
+                       "rows": len(runs), "config_sha256": cfg.sha256, "linkage": True})
+    return cols
+
+
+def _variant_record(cfg, m, run: LinkageRun) -> dict:
+    """One (step, variant) of the variant error study: errors over the grid rows."""
+    grid = ~run.columns["is_event"][0]
+    phalanges = cfg.mechanisms[m].names.phalanges
+    err = {b: np.abs(run.columns[f"err_phalanx_{b}"][0][grid]) for b in phalanges}
+    record = {"variant": run.variant, "step": run.step, "steps": int(grid.sum() - 1), "rows": len(run),
+              "events": int((~grid).sum()), "newton_iterations": int(run.columns["newton_iterations"][0].sum()),
+              "max_abs_err_phalanx": float(max(e.max() for e in err.values())),
+              "compute_s": run.timings["compute_s"]}
+    for b, e in err.items():
+        record[f"max_abs_err_phalanx_{b}"] = float(e.max())
+        record[f"end_abs_err_phalanx_{b}"] = float(e[-1])
+    return record
+
+
+def variant_orders(records) -> dict:
+    """variant -> the observed order of its largest phalanx error over the steps (None if
+    not measurable: fewer than two steps with errors above ``ERROR_FLOOR_RAD``)."""
+    out = {}
+    for name in dict.fromkeys(r["variant"] for r in records):
+        mine = [r for r in records if r["variant"] == name]
+        out[name] = fit_order([r["step"] for r in mine], [r["max_abs_err_phalanx"] for r in mine],
+                              ERROR_FLOOR_RAD)
+    return out
+
+
+def variant_columns(cfg, m, records) -> dict:
+    """The columns of ``variants_<m>.parquet`` (``VARIANT_SUMMARY``, then per phalanx) from the
+    records of ``_variant_record``; wall times stay out (they go to the provenance)."""
+    orders = variant_orders(records)
+    unit = command_unit(cfg)
+    cols = {"variant": (np.array([r["variant"] for r in records]), *VARIANT_SUMMARY["variant"]),
+            "step": (np.array([r["step"] for r in records]), unit, "QSM increment of the command")}
+    for key in ("steps", "rows", "events", "newton_iterations"):
+        cols[key] = (np.array([r[key] for r in records], np.int64), *VARIANT_SUMMARY[key])
+    cols["max_abs_err_phalanx"] = (np.array([r["max_abs_err_phalanx"] for r in records]),
+                                   *VARIANT_SUMMARY["max_abs_err_phalanx"])
+    for b in cfg.mechanisms[m].names.phalanges:
+        for kind, what in (("max", "largest"), ("end", "last grid row's")):
+            key = f"{kind}_abs_err_phalanx_{b}"
+            cols[key] = (np.array([r[key] for r in records]), "rad", f"{what} |QSM - KSM| of phalanx {b}")
+    cols["fitted_order"] = (np.array([math.nan if orders[r["variant"]] is None else orders[r["variant"]]
+                                      for r in records]), *VARIANT_SUMMARY["fitted_order"])
+    return cols
+
+
+def _write_variant_summary(session, cfg, m, records, machine) -> dict:
+    """Stage ``variants_<m>.parquet``; its wall times go to the provenance and the manifest."""
+    from core.linkage_datasets import write_linkage_parquet
+
+    cols = variant_columns(cfg, m, records)
+    paper = {r["step"]: r["compute_s"] / max(1, r["steps"]) for r in records if r["variant"] == PAPER_VARIANT}
+    timings = [{"variant": r["variant"], "step": r["step"], "wall_time_s": r["compute_s"],
+                "time_per_step_s": r["compute_s"] / max(1, r["steps"]),
+                "cost_ratio_to_paper": (r["compute_s"] / max(1, r["steps"]) / paper[r["step"]]
+                                        if paper.get(r["step"]) else None)} for r in records]
+    name = f"variants_{m}.parquet"
+    write_linkage_parquet(session.stage(name), cols, config_yaml=yaml.safe_dump(cfg.resolved, sort_keys=False),
+                          provenance=_provenance(cfg, "error-study", {"machine": machine,
+                                                                      "variant_timings": timings}))
+    session.add(name, {"format": "parquet", "study": "error-study", "kind": "variants", "mechanism": m,
+                       "rows": len(records), "config_sha256": cfg.sha256, "linkage": True,
+                       "timings": timings})
+    return cols
 
 
 # --- check -------------------------------------------------------------------
