@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from core.model.errors import LinkageEquilibriumNotFound, LinkageWorkspaceExit
+from core.model.jit import njit
 from . import ksm, qsm, qsm_variants
 from .arrays import Linkage, new_work
 from .kinematics import configure
@@ -25,8 +26,10 @@ def start_work(lk: Linkage, q_closed: np.ndarray, contact_state=None):
     return wk
 
 
+@njit(cache=True)
 def unloaded_command(lk: Linkage, wk) -> float:
-    """The command at which the actuator is unloaded at the configuration ``wk`` holds."""
+    """The command at which the actuator is unloaded at the configuration ``wk`` holds
+    (compiled: ``batch`` calls it from its parallel kernel)."""
     kind = int(lk.act_kind[0])
     if kind == PRISMATIC:
         return spring_length(lk, wk, int(lk.act_index[0]))
