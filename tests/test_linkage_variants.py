@@ -268,6 +268,8 @@ def test_batch_sweeps_equal_the_single_sweeps(three):
     for i, d in enumerate(designs):
         np.testing.assert_array_equal(out.sweep(i), lapi.ksm_rows(d, cl.q_closed, cl.mode_sign, grid))
     assert len({int(c) for c in out.counts}) > 1 or not np.array_equal(out.sweep(0), out.sweep(1))
+    one = batch.ksm_sweeps(designs[1:2], [cl.q_closed], cl.mode_sign, grid)
+    np.testing.assert_array_equal(one.sweep(0), out.sweep(1))
 
 
 def test_batch_refuses_linkages_of_different_topologies(paper, three):

@@ -60,7 +60,7 @@ def stack(linkages) -> Linkage:
 def _stacked_work(lk: Linkage, count: int) -> Work:
     """``count`` zeroed ``Work``s for ``lk``'s topology, stacked (as ``arrays.new_work``)."""
     one = new_work(lk)
-    return Work(*(np.ascontiguousarray(np.broadcast_to(a, (count,) + a.shape)) for a in one))
+    return Work(*(np.repeat(a[np.newaxis], count, axis=0) for a in one))  # copies: writable
 
 
 @njit(cache=True, inline='always')
