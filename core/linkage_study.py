@@ -33,7 +33,6 @@ from core.model.errors import ModelError, WorkspaceExit
 from core.model.variant_names import DEFAULT_VARIANT as PAPER_VARIANT
 from core.studies import (StudyFailed, StudyInputError, canonical_variants, machine_info, step_label,
                           tool_version)
-from core.variant_study import fit_order
 
 #: [rad] errors below this are at the generic KSM reference's own accuracy (each point is
 #: polished to round-off, ~1e-12 rad): left out of the fitted orders of the variants.
@@ -526,6 +525,8 @@ def _variant_record(cfg, m, run: LinkageRun) -> dict:
 def variant_orders(records) -> dict:
     """variant -> the observed order of its largest phalanx error over the steps (None if
     not measurable: fewer than two steps with errors above ``ERROR_FLOOR_RAD``)."""
+    from core.variant_study import fit_order  # imports kernels: only once the mode is fixed
+
     out = {}
     for name in dict.fromkeys(r["variant"] for r in records):
         mine = [r for r in records if r["variant"] == name]
