@@ -11,6 +11,9 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -21,7 +24,7 @@ from click.testing import CliRunner
 
 from cli.main import main
 from core.linkage_config import load_linkage_config
-from core.model import api, ksm
+from core.model import api, jit, ksm
 from core.model.api_variants import qsm_variant_rows as closed_form_rows
 from core.model.design import paper_design
 from core.model.linkage import api as lapi
@@ -32,7 +35,8 @@ from core.model.stepper import QSMStepper
 from core.model.variant_names import VARIANTS
 from core.variant_study import fit_order
 
-CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+ROOT = Path(__file__).resolve().parents[1]
+CONFIGS = ROOT / "configs"
 MASK = np.array([0, 1, 3])  # the closed form's contact state 0/1/2 as the generic bitmask
 FLOOR = 1e-11  # [rad] the generic KSM reference's own accuracy (polished to round-off)
 
@@ -255,9 +259,10 @@ def test_stepper_keeps_its_state_when_the_step_leaves_the_workspace(paper):
 
 
 # --- the batch KSM -----------------------------------------------------------------
-def test_batch_sweeps_equal_the_single_sweeps(three):
+def check_batch_sweeps(three=None):
     """Designs of one topology (actuator and contact stiffness patched) solved in one
-    parallel call: each design's rows are ``ksm_rows``' bit for bit."""
+    parallel call: each design's rows are ``ksm_rows``' bit for bit, one design alone too."""
+    three = three or load_linkage_config(CONFIGS / "three-phalanx.yaml")
     cl = three.mechanisms["stick"]
     lk = cl.linkage
     designs = [lk._replace(act_k=np.array([k]), scale=np.array([lk.scale[0], k]), ct_k=lk.ct_k * f)
@@ -267,9 +272,23 @@ def test_batch_sweeps_equal_the_single_sweeps(three):
     assert len(out) == 3 and np.all(out.status == lksm.OK)
     for i, d in enumerate(designs):
         np.testing.assert_array_equal(out.sweep(i), lapi.ksm_rows(d, cl.q_closed, cl.mode_sign, grid))
-    assert len({int(c) for c in out.counts}) > 1 or not np.array_equal(out.sweep(0), out.sweep(1))
+    assert not np.array_equal(out.sweep(0)[-1], out.sweep(1)[-1])
     one = batch.ksm_sweeps(designs[1:2], [cl.q_closed], cl.mode_sign, grid)
     np.testing.assert_array_equal(one.sweep(0), out.sweep(1))
+
+
+def test_batch_sweeps_equal_the_single_sweeps_uncompiled():
+    """``check_batch_sweeps`` in a process running the kernels uncompiled (the compiled
+    parallel kernel takes about two minutes to compile cold: ``-m slow`` below)."""
+    code = "from tests.test_linkage_variants import check_batch_sweeps; check_batch_sweeps()"
+    env = {**os.environ, jit.ENV: jit.PYTHON}
+    proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+
+
+@pytest.mark.slow
+def test_batch_sweeps_equal_the_single_sweeps_compiled(three):
+    check_batch_sweeps(three)
 
 
 def test_batch_refuses_linkages_of_different_topologies(paper, three):
