@@ -2,13 +2,15 @@
 
 numba compiles single-threaded, and on an empty cache a ``finger report``
 spends most of its time compiling: the KSM, derived-column and stiffness
-kernels (the "ksm" group) and the QSM variant kernels (the "qsm" group). Each
-group compiles in a child
-process of its own, the two at once on the machine's two cores; the kernels
-land in the shared on-disk cache (numba writes its cache files atomically) and
-the parent only loads them, after waiting for the children
-(``core.studies.compile_in_children``, called by ``finger report``,
-``error-study`` and ``sweep`` before their studies).
+kernels (the "ksm" group) and the QSM variant kernels with the variant study's
+polish (the "qsm" group). Two children compile them at once on the machine's
+two cores, the groups' tasks split between them so that the two take about as
+long (``TASKS``); the kernels land in the shared on-disk cache (numba writes
+its cache files atomically) and the parent only loads them. The parent waits
+for a group's kernels to be in the cache, not for the child to exit, so that
+``finger report`` runs its KSM studies while the QSM's kernels still compile
+(``compile_groups``, through ``core.studies.compile_in_children``, called by
+``finger report``, ``error-study`` and ``sweep`` before their studies).
 
 Why children, for memory: numba keeps the LLVM modules of everything a process
 compiled for the life of that process, so a process that compiled the KSM is
@@ -18,21 +20,37 @@ memory back when it exits, so a cold run peaks no higher than a warm one. The
 times and peak memory of cold and warm runs are in ``make bench``'s output
 (quoted, with its date, in the README's performance table).
 
-A group whose kernels are all in the cache (``is_cached``) starts no child, so
-a warm run neither waits nor spends the other core on loading. Results do not
-depend on who compiled: the cache holds the same machine code, and if a child
-fails the parent compiles what it calls itself (slower and larger, same numbers).
+A task whose kernels are all in the cache (``is_cached``) is left out, and a
+child with no task starts not at all, so a warm run neither waits nor spends the
+other core on loading. Results do not depend on who compiled: the cache holds
+the same machine code, and if a child fails the parent compiles what it calls
+itself (slower and larger, same numbers).
 """
 from __future__ import annotations
 
 import os
 import subprocess
 import sys
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-#: The kernel groups, in the order the report needs them.
+#: The kernel groups, in the order the report needs them: "ksm", what a KSM sweep runs
+#: (the sweep, its derived columns and stiffness terms, the checks' geometry), and
+#: "qsm", what the QSM runs and error studies add (the QSM variants, the variant
+#: study's polish and th_q).
 GROUPS = ("ksm", "qsm")
+
+#: The compile tasks: task -> (its group, the child it compiles in). The KSM sweep's
+#: own kernels are about half of the whole; every other task goes to the second
+#: child, so that two children compiling everything take about as long as each other
+#: and the kernels the second child's tasks share (the stiffness and workspace
+#: kernels of the QSM and the stiffness terms, the Newton iteration of the QSM
+#: variants and the polish) compile once. A task runs its kernels from the rest
+#: configuration or from QSM rows, never through the KSM sweep, which the first
+#: child is compiling at the same time. Tasks of one child run in this order.
+TASKS = {"ksm_sweep": ("ksm", 0), "stiffness_terms": ("ksm", 1),
+         "qsm_sweeps": ("qsm", 1), "polish": ("qsm", 1)}
 
 
 def _design_and_grid():
@@ -43,24 +61,14 @@ def _design_and_grid():
     return paper_design("a").as_vector(), np.linspace(0.015, 0.02, 6)
 
 
-def compile_ksm_kernels() -> None:
-    """Run, once, each kernel the KSM studies and the report's checks call (fills the cache):
-    the exact KSM sweep with its derived columns, the stiffness terms the datasets
-    record, the variant study's polish and th_q helpers, and the small geometry
-    functions the studies and tables call from Python.
-
-    Called with the same argument types as by the report, so the cached signatures
-    are the ones it loads.
-    """
-    from core.model import api, points, qg2011
+def compile_ksm_sweep(variants=()) -> None:
+    """Run, once, the exact KSM sweep with its derived columns and the small geometry
+    functions the studies and tables call from Python (fills the cache)."""
+    from core.model import api, qg2011
     from core.model.ksm import C_TH1, C_THP
-    from core.model.qsm_variants import distal_angles, polished_rows
 
     p, grid = _design_and_grid()
     sweep = api.ksm_sweep(p, grid)  # ksm.sweep and points.evaluate
-    points.stiffness_terms_rows(sweep.rows[:2], p)
-    polished_rows(sweep.rows, p, 1)
-    distal_angles(sweep.rows, p)
     th_p, th_1 = float(sweep.rows[0, C_THP]), float(sweep.rows[0, C_TH1])
     qg2011.four_bar_workspace(p)
     qg2011.four_bar(th_1, p)
@@ -68,12 +76,9 @@ def compile_ksm_kernels() -> None:
     qg2011.actuator_length(th_p, th_1, p)
 
 
-def compile_qsm_kernels(variants: list[str]) -> None:
-    """Run each QSM kernel of ``variants`` (the paper's always) once (fills the cache).
-
-    The kernels are called directly from the rest configuration, so this does not
-    compile the KSM the "ksm" child is compiling at the same time.
-    """
+def _qsm_rows(variants=(), kernels=None):
+    """Rows (the KSM's row layout) of the paper's QSM on a short grid from the rest
+    configuration, after running each kernel of ``kernels`` (default: the paper's) there."""
     import numpy as np
 
     from core.model import ksm
@@ -82,8 +87,53 @@ def compile_qsm_kernels(variants: list[str]) -> None:
     p, grid = _design_and_grid()
     psi = rest_configuration(p)
     out = np.zeros((grid.size + 32, ksm.N_ROW))
-    for kernel in qsm_kernels(variants):
-        kernel(grid, p, psi, 0, 0.0, out)
+    n = 0
+    for kernel in kernels or qsm_kernels(["paper"]):
+        n = kernel(grid, p, psi, 0, 0.0, out)[0]
+    return out[:n], p
+
+
+def compile_stiffness_terms(variants=()) -> None:
+    """Run, once, the stiffness terms the datasets record (fills the cache)."""
+    from core.model import points
+
+    rows, p = _qsm_rows()
+    points.stiffness_terms_rows(rows[:2], p)
+
+
+def compile_qsm_sweeps(variants) -> None:
+    """Run each QSM kernel of ``variants`` (the paper's always) once (fills the cache)."""
+    _qsm_rows(kernels=qsm_kernels(list(variants)))
+
+
+def compile_polish(variants=()) -> None:
+    """Run, once, the variant study's polish and th_q of reference rows (fills the cache)."""
+    from core.model.qsm_variants import distal_angles, polished_rows
+
+    rows, p = _qsm_rows()
+    polished_rows(rows, p, 1)
+    distal_angles(rows, p)
+
+
+def compile_tasks(tasks, variants) -> None:
+    """Run the compile ``tasks`` (keys of ``TASKS``) in this order (a child's whole work)."""
+    for task in tasks:
+        globals()[f"compile_{task}"](variants)
+
+
+def compile_ksm_kernels() -> None:
+    """Run, once, every kernel of the "ksm" group (fills the cache)."""
+    compile_tasks(tasks_of(["ksm"]), [])
+
+
+def compile_qsm_kernels(variants: list[str]) -> None:
+    """Run, once, every kernel of the "qsm" group for ``variants`` (fills the cache)."""
+    compile_tasks(tasks_of(["qsm"]), variants)
+
+
+def tasks_of(groups) -> list[str]:
+    """The compile tasks of ``groups``, in ``TASKS`` order."""
+    return [task for task, (group, _) in TASKS.items() if group in groups]
 
 
 def qsm_kernels(variants: list[str]) -> list:
@@ -99,16 +149,24 @@ def qsm_kernels(variants: list[str]) -> list:
     return kernels
 
 
-def group_kernels(group: str, variants: list[str]) -> list:
-    """The dispatchers whose compilation dominates ``group`` (what ``is_cached`` checks)."""
-    if group == "ksm":
-        from core.model import ksm, points
-        from core.model.qsm_variants import distal_angles, polished_rows
-        return [ksm.sweep, points.evaluate, points.stiffness_terms_rows, polished_rows, distal_angles]
-    from core.model import qsm
-    from core.model.qsm_variants import variant_sweep
+def task_kernels(task: str, variants: list[str]) -> list:
+    """The dispatchers whose compilation dominates ``task`` (what ``is_cached`` checks)."""
+    from core.model import ksm, points, qsm
+    from core.model.qsm_variants import distal_angles, polished_rows, variant_sweep
+
+    if task == "ksm_sweep":
+        return [ksm.sweep, points.evaluate]
+    if task == "stiffness_terms":
+        return [points.stiffness_terms_rows]
+    if task == "polish":
+        return [polished_rows, distal_angles]
     # Every variant but the paper's runs the one compiled variant_sweep.
     return [qsm.sweep] + ([variant_sweep] if any(v != "paper" for v in variants) else [])
+
+
+def group_kernels(group: str, variants: list[str]) -> list:
+    """The dispatchers whose compilation dominates ``group``."""
+    return [k for task in tasks_of([group]) for k in task_kernels(task, variants)]
 
 
 def is_cached(dispatcher) -> bool:
@@ -118,54 +176,134 @@ def is_cached(dispatcher) -> bool:
     public API): the caller then compiles in a child, which is only slower."""
     try:
         cache = dispatcher._cache
-        index = cache._cache_file._load_index()  # {} if missing or made from another source
+        files = cache._cache_file
+        index = files._load_index()  # {} if missing or made from another source
         codegen = dispatcher.targetctx.codegen()
-        return any(key[1:] == cache._index_key(key[0], codegen)[1:] for key in index)
+        # numba writes an entry's index before its data file (atomically): both must be there.
+        return any(key[1:] == cache._index_key(key[0], codegen)[1:]
+                   and os.path.exists(files._data_path(name)) for key, name in index.items())
     except Exception:  # noqa: BLE001 - any failure means "don't know"
         return False
 
 
+#: Seconds between two looks at the cache while a child compiles what is waited for.
+POLL_SECONDS = 0.1
+
+
+def _canonical(variants) -> set[str]:
+    """The QSM variants named, by their registry keys (a name it does not know as given)."""
+    from core.model.variant_names import canonical_variant
+
+    names = set()
+    for v in variants:
+        try:
+            names.add(canonical_variant(v))
+        except ValueError:
+            names.add(v)
+    return names
+
+
+@dataclass
+class Child:
+    """A child process compiling ``tasks`` (keys of ``TASKS``), in that order, for ``variants``."""
+
+    process: subprocess.Popen
+    tasks: list[str]
+    variants: list[str] = field(default_factory=list)
+
+    def serves(self, group: str) -> bool:
+        return any(TASKS[task][0] == group for task in self.tasks)
+
+    def covers(self, task: str, variants: list[str]) -> bool:
+        """Whether this child compiles ``task`` for ``variants`` (the QSM's depend on them)."""
+        return task in self.tasks and (task != "qsm_sweeps"
+                                       or _canonical(variants) <= _canonical(self.variants))
+
+    def has_compiled(self, group: str) -> bool:
+        """Whether the kernels of this child's tasks of ``group`` are all in the cache."""
+        return all(is_cached(k) for task in self.tasks if TASKS[task][0] == group
+                   for k in task_kernels(task, self.variants))
+
+
 @dataclass
 class Warmup:
-    """The children compiling kernel groups for this process: group -> process."""
+    """The children compiling kernel groups for this process."""
 
-    children: dict[str, subprocess.Popen] = field(default_factory=dict)
+    children: list[Child] = field(default_factory=list)
+
+    def of(self, group: str) -> list[Child]:
+        """The children compiling tasks of ``group`` (none when it was all cached)."""
+        return [child for child in self.children if child.serves(group)]
 
     def wait(self, group: str) -> None:
-        """Block until the child compiling ``group`` (if any) exits: its kernels are then
-        in the cache (or, if it failed, this process compiles them when it calls them)."""
-        child = self.children.get(group)
-        if child is not None:
-            child.wait()
+        """Block until the children compiling ``group`` (if any) have cached its kernels or
+        exited: they are then in the cache (or, if one failed, this process compiles them
+        when it calls them). A child whose later tasks belong to another group may go on
+        compiling them."""
+        for child in self.of(group):
+            while child.process.poll() is None and not child.has_compiled(group):
+                time.sleep(POLL_SECONDS)
+
+    def succeeded(self, group: str) -> bool:
+        """Whether every child compiling ``group`` exited cleanly (after ``wait``)."""
+        return all(child.process.returncode == 0 for child in self.of(group))
 
     def finish(self) -> None:
         """Reap every child (one still running is killed: the parent no longer needs it)."""
-        for child in self.children.values():
-            if child.poll() is None:
-                child.kill()
-            child.wait()
+        for child in self.children:
+            if child.process.poll() is None:
+                child.process.kill()
+            child.process.wait()
 
 
-def start_background_compile(variants: list[str], groups=GROUPS) -> Warmup:
-    """Start one child per group of ``groups`` whose kernels are not all cached.
+def start_background_compile(variants: list[str], groups=GROUPS, skip=()) -> Warmup:
+    """Start the children (``TASKS``: at most two) compiling the tasks of ``groups``
+    whose kernels are not all cached, but for those a child of ``skip`` is compiling.
 
     The children inherit NUMBA_CACHE_DIR (set by ``core/__init__.py``), so they
     share the parent's cache. Their output is discarded: they only fill the cache.
-    A child that cannot start is left out (the parent then compiles that group).
+    A child that cannot start is left out (the parent then compiles its tasks).
     """
-    calls = {"ksm": "compile_ksm_kernels()", "qsm": f"compile_qsm_kernels({list(variants)!r})"}
+    todo = [t for t in tasks_of(groups) if not any(child.covers(t, variants) for child in skip)
+            and not all(is_cached(k) for k in task_kernels(t, variants))]
     warmup = Warmup()
-    for group in groups:
-        if all(is_cached(k) for k in group_kernels(group, variants)):
-            continue
-        code = f"from core.warmup import {calls[group].split('(')[0]}; {calls[group]}"
+    for slot in sorted({TASKS[t][1] for t in todo}):
+        tasks = [t for t in todo if TASKS[t][1] == slot]
+        code = f"from core.warmup import compile_tasks; compile_tasks({tasks!r}, {list(variants)!r})"
         try:
-            warmup.children[group] = subprocess.Popen(
-                [sys.executable, "-c", code], stdout=subprocess.DEVNULL,
-                stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL)
+            process = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.DEVNULL,
+                                       stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL)
         except OSError:
-            pass
+            continue
+        warmup.children.append(Child(process, tasks, list(variants)))
     return warmup
+
+
+#: The children this process started with ``compile_groups`` that may still be compiling.
+_running = Warmup()
+
+
+def compile_groups(variants: list[str], groups=GROUPS, wait_for=None) -> None:
+    """Have the kernels of ``groups`` that the cache lacks compiled in children, and wait
+    for those of ``wait_for`` (default: all of ``groups``).
+
+    A child still compiling a group not waited for goes on while this process runs what
+    it already has (a KSM study while the QSM's kernels compile); a later call naming
+    that group waits for the same child instead of starting another, and a child
+    still running when this process exits is killed. First waits for a detached
+    compile left running by an earlier run (``wait_for_detached``): it fills the same cache.
+    """
+    wait_for_detached()
+    busy = [child for child in _running.children if child.process.poll() is None]
+    started = start_background_compile(variants, groups, skip=busy)
+    if started.children and not _running.children:
+        import atexit
+
+        atexit.register(_running.finish)
+    _running.children += started.children
+    for group in groups if wait_for is None else wait_for:
+        _running.wait(group)
+    _running.children = [c for c in _running.children if c.process.poll() is None]
 
 
 # --------------------------------------------------------------------------
@@ -255,7 +393,7 @@ def compile_detached(groups) -> None:
             try:
                 for group in closed:
                     warmup.wait(group)
-                    if warmup.children.get(group) is None or warmup.children[group].returncode == 0:
+                    if warmup.succeeded(group):
                         _stamp(folder, group).touch()
             finally:
                 warmup.finish()

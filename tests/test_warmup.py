@@ -1,9 +1,14 @@
 """The background compile used by `finger report`: its children run the kernels they name
-and exit cleanly, and a group already cached starts no child."""
+and exit cleanly, a task already cached starts no child, and a group waited for is the
+one waited for, the other's child compiling on."""
+import subprocess
+import sys
+from pathlib import Path
+
 from numba import njit
 
 from core import warmup
-from core.warmup import GROUPS, group_kernels, is_cached, start_background_compile
+from core.warmup import GROUPS, TASKS, group_kernels, is_cached, start_background_compile
 
 VARIANTS = ["paper", "event+corrector"]
 
@@ -13,10 +18,15 @@ def test_children_run_their_kernels_and_fill_the_cache(monkeypatch):
     # what is tested is that it calls every kernel without error).
     monkeypatch.setattr(warmup, "is_cached", lambda dispatcher: False)
     started = start_background_compile(VARIANTS)
-    assert set(started.children) == set(GROUPS)
+    assert len(started.children) == 2  # the machine's two cores
+    assert sorted(t for child in started.children for t in child.tasks) == sorted(TASKS)
+    assert started.children[0].tasks == ["ksm_sweep"]
     for group in GROUPS:
         started.wait(group)
-        assert started.children[group].returncode == 0, group
+    for child in started.children:
+        child.process.wait()
+        assert child.process.returncode == 0, child.tasks
+    assert all(started.succeeded(group) for group in GROUPS)
     started.finish()  # reaping twice is harmless
     monkeypatch.undo()
     for group in GROUPS:
@@ -29,7 +39,7 @@ def test_no_child_for_cached_kernels():
     for group in GROUPS:
         assert all(is_cached(k) for k in group_kernels(group, VARIANTS)), group
     started = start_background_compile(VARIANTS)
-    assert started.children == {}
+    assert started.children == []
     started.wait("ksm")  # nothing to wait for
     started.finish()
 
@@ -39,8 +49,73 @@ def test_is_cached_is_false_when_it_cannot_tell():
     assert not is_cached(object())
 
 
+def _cached_twice(x):
+    return 2 * x
+
+
+def test_is_cached_needs_the_data_file_too():
+    # numba writes an entry's index before its data: an index alone is not a cached kernel.
+    kernel = njit(cache=True)(_cached_twice)
+    assert kernel(2) == 4
+    assert is_cached(kernel)
+    files = kernel._cache._cache_file
+    index = files._load_index()
+    data = [Path(files._data_path(name)) for name in index.values()]
+    saved = [path.read_bytes() for path in data]
+    for path in data:
+        path.unlink()
+    try:
+        assert not is_cached(kernel)
+    finally:
+        for path, content in zip(data, saved):
+            path.write_bytes(content)
+    assert is_cached(kernel)
+
+
 def test_finish_kills_a_child_still_running(monkeypatch):
     monkeypatch.setattr(warmup, "is_cached", lambda dispatcher: False)
     started = start_background_compile(["heun"], groups=("qsm",))
+    assert [child.tasks for child in started.children] == [["qsm_sweeps", "polish"]]
     started.finish()
-    assert started.children["qsm"].returncode is not None
+    assert started.children[0].process.returncode is not None
+
+
+def test_waiting_for_one_group_leaves_the_other_compiling(monkeypatch):
+    """``compile_groups(wait_for=("ksm",))`` returns once the KSM's kernels are cached,
+    with the child compiling the QSM's still running; a later call for the QSM waits
+    for that child instead of starting another."""
+    cached = set()
+    launched = []
+    start_process = subprocess.Popen
+
+    def child(args, **kwargs):
+        # Stands in for a compiling child: it "caches" its KSM tasks at once; the one
+        # with QSM tasks runs until killed or until the test "caches" them.
+        tasks = [t for t in TASKS if repr(t) in args[-1]]
+        launched.append(tasks)
+        for task in tasks:
+            if TASKS[task][0] == "ksm":
+                cached.update(warmup.task_kernels(task, VARIANTS))
+        busy = any(TASKS[t][0] == "qsm" for t in tasks)
+        return start_process([sys.executable, "-c", "import time; time.sleep(60)" if busy else "pass"])
+
+    monkeypatch.setattr(warmup, "is_cached", lambda dispatcher: dispatcher in cached)
+    monkeypatch.setattr(warmup.subprocess, "Popen", child)
+    monkeypatch.setattr(warmup, "wait_for_detached", lambda timeout=None: True)
+    running = warmup.Warmup()
+    monkeypatch.setattr(warmup, "_running", running)
+    try:
+        warmup.compile_groups(VARIANTS, GROUPS, wait_for=("ksm",))
+        assert launched == [["ksm_sweep"], ["stiffness_terms", "qsm_sweeps", "polish"]]
+        [compiling] = [child for child in running.children if "qsm_sweeps" in child.tasks]
+        assert compiling.process.poll() is None and compiling.tasks[0] == "stiffness_terms"
+        # The KSM study's own call: its kernels are cached, nothing starts, nothing waits.
+        warmup.compile_groups([], ("ksm",))
+        assert len(launched) == 2
+        # The error study's call, once the child has cached the QSM's kernels: no new child.
+        cached.update(group_kernels("qsm", VARIANTS))
+        warmup.compile_groups(list(reversed(VARIANTS)), GROUPS)
+        assert len(launched) == 2
+    finally:
+        running.finish()
+    assert all(child.process.returncode is not None for child in running.children)
