@@ -486,26 +486,19 @@ def warm_up(p: np.ndarray, variants=(), qsm: bool = True) -> float:
     return time.perf_counter() - t0
 
 
-def compile_in_children(variants, groups=None) -> None:
+def compile_in_children(variants, groups=None, wait_for=None) -> None:
     """Compile the kernels of a study that numba's cache lacks (the QSM ``variants``'
-    too) in child processes, the KSM's and the QSM's at once, and wait for them
-    (``core.warmup``; ``groups``: default all). This process then only loads them:
-    numba keeps the LLVM modules of what a process compiles for as long as it
-    runs, and a child gives them back when it exits. No child starts when all are
-    cached."""
+    too) in child processes, two at once, and wait for those of the groups
+    ``wait_for`` (``core.warmup.compile_groups``; ``groups``: default all, ``wait_for``:
+    default ``groups``). This process then only loads them: numba keeps the LLVM
+    modules of what a process compiles for as long as it runs, and a child gives them
+    back when it exits. No child starts when all are cached."""
     from core import kernels
-    from core.warmup import GROUPS, start_background_compile, wait_for_detached
+    from core.warmup import GROUPS, compile_groups
 
     if kernels.mode() != "compiled":
         return  # the kernels run uncompiled: nothing to compile
-    groups = GROUPS if groups is None else tuple(groups)
-    wait_for_detached()  # a compile left running by an earlier run is filling the same cache
-    warmup = start_background_compile(list(variants), groups=groups)
-    try:
-        for group in groups:
-            warmup.wait(group)
-    finally:
-        warmup.finish()
+    compile_groups(list(variants), GROUPS if groups is None else tuple(groups), wait_for)
 
 
 def run_ksm(config: StudyConfig, mechanism: str, *, exact: bool = True) -> RunResult:
