@@ -193,9 +193,10 @@ def gather(config: StudyConfig, out_dir: Path, *, overwrite: bool = False,
     # The kernels not yet cached compile in children, the KSM's and the QSM variants' at
     # once, so that this process only loads them and stays as small as when warm
     # (core.warmup). The checks after the studies call the KSM even when no study runs,
-    # so its group is compiled whatever runs; the studies below then find all cached.
+    # so its group is compiled whatever runs; the KSM studies run while the QSM's
+    # kernels still compile, and the error study waits for them.
     studies.compile_in_children(report_variants(config) or [],
-                                groups=("ksm", "qsm") if run_errors else ("ksm",))
+                                groups=("ksm", "qsm") if run_errors else ("ksm",), wait_for=("ksm",))
     if missing:
         studies.sweep_study(config, out_dir, mechanisms=missing, model="ksm", exact=True,
                             overwrite=overwrite, progress=progress)
