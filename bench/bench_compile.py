@@ -5,7 +5,10 @@ Each command runs once as a fresh process of the installed venv with an empty
 ``core.kernels``). ``bench/compile_trace/sitecustomize.py`` records every
 numba compilation of that process and of the children it starts: the
 "compiling" rows are the CPU seconds spent compiling, summed over the processes
-(two compile at once on two cores, so they can exceed the wall time).
+(two compile at once on two cores, so they can exceed the wall time), and
+those of the process that compiled most, which is what a command waits for at
+the least when its children compile at once on free cores (load-insensitive,
+unlike the wall time).
 A run that went uncompiled starts, as it ends, a background compile for the
 next run; after the first command, its seconds are a row of their own (the
 benchmark waits for it; the other commands run with it turned off).
@@ -42,6 +45,16 @@ COMMANDS = {
     "finger report": (["report"], 40.0),
     "finger sweep configs/three-phalanx.yaml": (["sweep", THREE], None),
 }
+#: The same finger's KSM and QSM, first run compiled on an empty cache, through the generic
+#: linkage model and through the closed forms: label -> finger arguments (target: the
+#: generic path compiles no longer than the closed forms).
+PAPER_LINKAGE = str(ROOT / "configs" / "paper-linkage.yaml")
+LINKAGE_PAIR = {
+    "finger sweep configs/paper-linkage.yaml -m a --model qsm --step 20um": (
+        ["sweep", PAPER_LINKAGE, "-m", "a", "--model", "qsm", "--step", "20um"]),
+    "finger sweep configs/paper.yaml -m a --model qsm --step 20um": (
+        ["sweep", PAPER, "-m", "a", "--model", "qsm", "--step", "20um"]),
+}
 
 
 def _compile_seconds(records) -> tuple[float, dict]:
@@ -49,11 +62,18 @@ def _compile_seconds(records) -> tuple[float, dict]:
     seconds) from the trace records: a kernel's own seconds exclude those of the
     kernels compiled inside its compilation. CPU time, so that the figures depend
     less on what else the machine runs than wall times would."""
+    total, own, _ = _compile_seconds_by_process(records)
+    return total, own
+
+
+def _compile_seconds_by_process(records) -> tuple[float, dict, dict]:
+    """``_compile_seconds``, and process id -> its CPU seconds spent compiling."""
     by_pid = collections.defaultdict(list)
     for r in records:
         by_pid[r["pid"]].append(r)
-    total, own = 0.0, collections.Counter()
-    for recs in by_pid.values():
+    total, own, per_process = 0.0, collections.Counter(), {}
+    for pid, recs in by_pid.items():
+        before = total
         recs.sort(key=lambda r: (r["start"], -r["end"]))
         stack = []
         for r in recs:
@@ -65,11 +85,12 @@ def _compile_seconds(records) -> tuple[float, dict]:
             else:
                 total += r["cpu"]
             stack.append(r)
+        per_process[pid] = total - before
         for r in recs:
             name = r["kernel"]
             name = "(numba's own overloads)" if name.startswith("numba.") else name.removeprefix("core.model.")
             own[name] += r["cpu"] - r["inner"]
-    return total, dict(own)
+    return total, dict(own), per_process
 
 
 def cold_run(args, tmp: Path, background: bool = True, kernels: str = "auto") -> dict:
@@ -98,9 +119,10 @@ def cold_run(args, tmp: Path, background: bool = True, kernels: str = "auto") ->
     background = time.perf_counter() - t1
     records = [json.loads(line) for line in trace.read_text().splitlines()] if trace.exists() else []
     ours = os.getsid(0)
-    compiled, kernels = _compile_seconds([r for r in records if r["sid"] == ours])
+    compiled, kernels, per_process = _compile_seconds_by_process([r for r in records if r["sid"] == ours])
     bg_compiled, bg_kernels = _compile_seconds([r for r in records if r["sid"] != ours])
-    return {"wall": wall, "compiled": compiled, "kernels": kernels, "background_wall": background,
+    return {"wall": wall, "compiled": compiled, "kernels": kernels,
+            "longest_process": max(per_process.values(), default=0.0), "background_wall": background,
             "background_compiled": bg_compiled, "background_kernels": bg_kernels}
 
 
@@ -127,11 +149,29 @@ def run(commands=None) -> list[Row]:
             r = cold_run(args, Path(tmp), background=k == 0)  # one background compile is enough
             rows.append(Row(f"first `{label}`, empty numba cache [s]", r["wall"], target, None, None))
             rows.append(Row(f"  compiling, CPU seconds summed over its processes [s]", r["compiled"], None, None, None))
+            if r["compiled"]:
+                rows.append(Row("  compiling, CPU seconds of the process that compiled most [s]",
+                                r["longest_process"], None, None, None))
             if r["background_compiled"]:
                 rows.append(Row("  then compiling in the background for the next run, wall [s] "
                                 f"(CPU {r['background_compiled']:.0f} s summed)",
                                 r["background_wall"], None, None, None))
+        if commands is None:
+            rows += linkage_pair_rows(Path(tmp))
     return rows
+
+
+def linkage_pair_rows(tmp: Path) -> list[Row]:
+    """``LINKAGE_PAIR``: the generic path's first compiled run against the closed forms'
+    (wall time, and CPU seconds compiling, the ratio generic / closed in both)."""
+    generic, closed = (cold_run(args, tmp, background=False, kernels="compiled")
+                       for args in LINKAGE_PAIR.values())
+    label = next(iter(LINKAGE_PAIR))
+    return [Row(f"first `finger --kernels compiled {label.removeprefix('finger ')}`, empty numba cache [s] "
+                "(baseline: the same run of configs/paper.yaml; ratio = generic / closed)",
+                generic["wall"], "<= baseline", closed["wall"], generic["wall"] / closed["wall"]),
+            Row("  compiling, CPU seconds summed over its processes [s] (baseline: configs/paper.yaml's)",
+                generic["compiled"], "<= baseline", closed["compiled"], generic["compiled"] / closed["compiled"])]
 
 
 #: The commands whose compilation the per-kernel table shows (between them, every kernel).
