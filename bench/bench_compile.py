@@ -174,8 +174,9 @@ def linkage_pair_rows(tmp: Path) -> list[Row]:
                 generic["compiled"], "<= baseline", closed["compiled"], generic["compiled"] / closed["compiled"])]
 
 
-#: The commands whose compilation the per-kernel table shows (between them, every kernel).
-TABLE_COMMANDS = ("finger report", "finger sweep configs/three-phalanx.yaml")
+#: The commands whose compilation the per-kernel table shows (between them, the kernels of the
+#: closed forms and of the generic model that a report and a QSM run compile).
+TABLE_COMMANDS = ("finger report", "finger sweep configs/paper-linkage.yaml -m a --model qsm --step 20um")
 
 
 def kernel_table(results: dict | None = None, min_seconds: float = 0.5) -> str:
@@ -185,7 +186,8 @@ def kernel_table(results: dict | None = None, min_seconds: float = 0.5) -> str:
     ``cold_run`` result (default: run ``TABLE_COMMANDS`` now)."""
     if results is None:
         with tempfile.TemporaryDirectory(prefix="bench-compile-") as tmp:
-            results = {label: cold_run(COMMANDS[label][0], Path(tmp), background=False, kernels="compiled")
+            args = {**{label: a for label, (a, _) in COMMANDS.items()}, **LINKAGE_PAIR}
+            results = {label: cold_run(args[label], Path(tmp), background=False, kernels="compiled")
                        for label in TABLE_COMMANDS}
     per_command = {}
     for label, r in results.items():
