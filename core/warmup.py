@@ -245,7 +245,7 @@ class Warmup:
                 time.sleep(POLL_SECONDS)
 
     def succeeded(self, group: str) -> bool:
-        """Whether every child compiling ``group`` exited cleanly (after ``wait``)."""
+        """Whether every child compiling ``group`` exited cleanly (once they exited)."""
         return all(child.process.returncode == 0 for child in self.of(group))
 
     def finish(self) -> None:
@@ -391,8 +391,9 @@ def compile_detached(groups) -> None:
         if closed:
             warmup = start_background_compile(["paper"], groups=closed)
             try:
+                for child in warmup.children:
+                    child.process.wait()
                 for group in closed:
-                    warmup.wait(group)
                     if warmup.succeeded(group):
                         _stamp(folder, group).touch()
             finally:
