@@ -535,7 +535,7 @@ class _Builder:
         angles has picked the 2 L best-conditioned columns as lambda."""
         import scipy.linalg
 
-        from core.model.linkage import kinematics
+        from core.model.linkage import entry
 
         L2 = m - n
         if L2 == 0:
@@ -544,8 +544,8 @@ class _Builder:
                         lam_idx=np.arange(n, m, dtype=np.int64))
         wk = la.new_work(lk)
         wk.q[:] = lk.q_rest
-        kinematics.pose(lk, wk)
-        kinematics.closure_jacobian(lk, wk)
+        entry.pose(lk, wk)
+        entry.closure_jacobian(lk, wk)
         _, _, piv = scipy.linalg.qr(wk.phi_q.copy(), pivoting=True)
         lam = set(int(j) for j in piv[:L2])
         return [j for j in range(m) if j not in lam]
@@ -601,19 +601,19 @@ def rest_pose(lk: la.Linkage):
     """The kinematic half of ``close_at_rest``: (``lk`` with its branch offsets, a Work
     posed at the closed rest configuration, the assembly mode, the gap [m]). Depends on
     the geometry and rest angles only, not on any stiffness. Raises RestClosureError."""
-    from core.model.linkage import kinematics
+    from core.model.linkage import entry, kinematics
 
     wk = la.new_work(lk)
     wk.q[:] = lk.q_rest
-    kinematics.pose(lk, wk)
-    gap = kinematics.closure_residual(lk, wk) if lk.cut_a.shape[0] else 0.0
+    entry.pose(lk, wk)
+    gap = entry.closure_residual(lk, wk) if lk.cut_a.shape[0] else 0.0
     psi_rest = lk.q_rest[lk.psi_idx].copy()
-    if not kinematics.configure(lk, wk, psi_rest, 0.0):
+    if not entry.configure(lk, wk, psi_rest, 0.0):
         raise RestClosureError(gap)
     mode = kinematics.assembly_sign(lk, wk)
-    kinematics.configure(lk, wk, psi_rest, mode)
+    entry.configure(lk, wk, psi_rest, mode)
     lk = _cut_branches(lk, wk)
-    kinematics.configure(lk, wk, psi_rest, mode)
+    entry.configure(lk, wk, psi_rest, mode)
     return lk, wk, mode, gap
 
 
@@ -621,9 +621,9 @@ def check_held(lk: la.Linkage, wk, gap: float = 0.0) -> None:
     """The static half of ``close_at_rest``: raise RestClosureError unless the actuator and
     springs hold every degree of freedom at the configuration ``wk`` is posed at (``wk``'s
     statics arrays are overwritten)."""
-    from core.model.linkage import statics
+    from core.model.linkage import entry
 
-    statics.statics_into(lk, wk, _unloaded_command(lk, wk), True)
+    entry.statics_into(lk, wk, _unloaded_command(lk, wk), True)
     K = 0.5 * (wk.K + wk.K.T)
     eig, vec = np.linalg.eigh(K)
     if not (eig[0] > 1e-9 * max(abs(eig[-1]), 1e-300)):

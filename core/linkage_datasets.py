@@ -66,7 +66,7 @@ def _value(v):
 def body_positions(cl, q: np.ndarray) -> dict[str, dict[str, np.ndarray]]:
     """Base-frame position [m] of every named point of every body at the configuration q."""
     from core.model.linkage.arrays import new_work
-    from core.model.linkage.kinematics import pose
+    from core.model.linkage.entry import pose
 
     lk = cl.linkage
     wk = new_work(lk)

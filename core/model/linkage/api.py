@@ -9,8 +9,8 @@ import numpy as np
 from core.model.errors import LinkageEquilibriumNotFound, LinkageWorkspaceExit
 from . import ksm, qsm
 from .arrays import Linkage, new_work
-from .kinematics import configure
-from .statics import joint_angle, spring_length, statics_into, transmission_into
+from .entry import configure, statics_into, transmission_into
+from .statics import joint_angle, spring_length
 from .arrays import PRISMATIC, ROTARY
 
 MAX_EVENT_ROWS = 64

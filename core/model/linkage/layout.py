@@ -21,7 +21,7 @@ import numpy as np
 
 from . import ksm
 from .arrays import FRICTIONLESS, Linkage, new_work
-from .kinematics import pose
+from .entry import pose
 
 
 class Frame(NamedTuple):
