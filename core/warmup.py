@@ -5,7 +5,8 @@ spends most of its time compiling: the KSM, derived-column and stiffness
 kernels (the "ksm" group) and the QSM variant kernels with the variant study's
 polish (the "qsm" group). Two children compile them at once on the machine's
 two cores, the groups' tasks split between them so that the two take about as
-long (``TASKS``); the kernels land in the shared on-disk cache (numba writes
+long (``TASKS``; the generic linkage's "linkage" group likewise); the kernels
+land in the shared on-disk cache (numba writes
 its cache files atomically) and the parent only loads them. The parent waits
 for a group's kernels to be in the cache, not for the child to exit, so that
 ``finger report`` runs its KSM studies while the QSM's kernels still compile
@@ -48,9 +49,13 @@ GROUPS = ("ksm", "qsm")
 #: kernels of the QSM and the stiffness terms, the Newton iteration of the QSM
 #: variants and the polish) compile once. A task runs its kernels from the rest
 #: configuration or from QSM rows, never through the KSM sweep, which the first
-#: child is compiling at the same time. Tasks of one child run in this order.
+#: child is compiling at the same time. Tasks of one child run in this order. The
+#: generic linkage's kernels ("linkage", ``core.linkage_study.compile_in_children``)
+#: split the same way: its config loading and KSM in one child, its QSM and derived
+#: columns in the other.
 TASKS = {"ksm_sweep": ("ksm", 0), "stiffness_terms": ("ksm", 1),
-         "qsm_sweeps": ("qsm", 1), "polish": ("qsm", 1)}
+         "qsm_sweeps": ("qsm", 1), "polish": ("qsm", 1),
+         "linkage_ksm": ("linkage", 0), "linkage_qsm": ("linkage", 1)}
 
 
 def _design_and_grid():
@@ -115,6 +120,50 @@ def compile_polish(variants=()) -> None:
     distal_angles(rows, p)
 
 
+def _linkage_example():
+    """(the compiled linkage of configs/three-phalanx.yaml's first mechanism, a short
+    command grid): any linkage's kernels have the same argument types."""
+    import numpy as np
+
+    from core.linkage_config import load_linkage_config
+
+    cfg = load_linkage_config(Path(__file__).resolve().parents[1] / "configs" / "three-phalanx.yaml")
+    cl = next(iter(cfg.mechanisms.values()))
+    return cl, np.linspace(cfg.sweep.start, cfg.sweep.start + 0.01 * (cfg.sweep.stop - cfg.sweep.start), 3)
+
+
+def compile_linkage_ksm(variants=()) -> None:
+    """Run, once, the generic model's config loading (loop closure, statics) and KSM sweep."""
+    from core.model.linkage import api
+
+    cl, grid = _linkage_example()
+    api.ksm_rows(cl.linkage, cl.q_closed, cl.mode_sign, grid)
+
+
+#: Longest wait [s] of the linkage's QSM child for the other one's config-loading kernels.
+LINKAGE_LOAD_WAIT = 300.0
+
+
+def compile_linkage_qsm(variants=()) -> None:
+    """Run, once, the generic model's paper QSM and derived columns, from the closed rest
+    configuration (not through its KSM, which the other child is compiling). Loading
+    the config compiles the loop closure and statics that both children need: this one
+    first waits for the other to have cached them, and then loads them."""
+    import numpy as np
+
+    from core.model.linkage import api, entry, ksm, points
+
+    deadline = time.monotonic() + LINKAGE_LOAD_WAIT
+    while not (is_cached(entry.statics_into) or is_cached(ksm.sweep)) and time.monotonic() < deadline:
+        time.sleep(POLL_SECONDS)
+    cl, grid = _linkage_example()
+    lk = cl.linkage
+    start = np.zeros(ksm.row_width(lk))
+    start[ksm.R_Q:ksm.R_Q + lk.tj_parent.shape[0]] = cl.q_closed
+    rows = api.qsm_rows(lk, start, cl.mode_sign, grid)
+    points.evaluate(lk, rows, cl.mode_sign)
+
+
 def compile_tasks(tasks, variants) -> None:
     """Run the compile ``tasks`` (keys of ``TASKS``) in this order (a child's whole work)."""
     for task in tasks:
@@ -160,6 +209,12 @@ def task_kernels(task: str, variants: list[str]) -> list:
         return [points.stiffness_terms_rows]
     if task == "polish":
         return [polished_rows, distal_angles]
+    if task.startswith("linkage"):
+        from core.model.linkage import ksm as lksm
+        from core.model.linkage import points as lpoints
+        from core.model.linkage import qsm as lqsm
+
+        return [lksm.sweep] if task == "linkage_ksm" else [lqsm.sweep, lpoints._evaluate]
     # Every variant but the paper's runs the one compiled variant_sweep.
     return [qsm.sweep] + ([variant_sweep] if any(v != "paper" for v in variants) else [])
 

@@ -19,7 +19,7 @@ def test_children_run_their_kernels_and_fill_the_cache(monkeypatch):
     monkeypatch.setattr(warmup, "is_cached", lambda dispatcher: False)
     started = start_background_compile(VARIANTS)
     assert len(started.children) == 2  # the machine's two cores
-    assert sorted(t for child in started.children for t in child.tasks) == sorted(TASKS)
+    assert sorted(t for child in started.children for t in child.tasks) == sorted(warmup.tasks_of(GROUPS))
     assert started.children[0].tasks == ["ksm_sweep"]
     for group in GROUPS:
         started.wait(group)
@@ -31,6 +31,18 @@ def test_children_run_their_kernels_and_fill_the_cache(monkeypatch):
     monkeypatch.undo()
     for group in GROUPS:
         assert all(is_cached(k) for k in group_kernels(group, VARIANTS)), group
+
+
+def test_linkage_children_run_their_kernels(monkeypatch):
+    # The generic model's KSM in one child, its QSM and derived columns in the other.
+    monkeypatch.setattr(warmup, "is_cached", lambda dispatcher: False)
+    started = start_background_compile([], groups=("linkage",))
+    assert [child.tasks for child in started.children] == [["linkage_ksm"], ["linkage_qsm"]]
+    for child in started.children:
+        child.process.wait()
+    assert started.succeeded("linkage")
+    monkeypatch.undo()
+    assert all(is_cached(k) for k in group_kernels("linkage", []))
 
 
 def test_no_child_for_cached_kernels():
