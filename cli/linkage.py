@@ -46,9 +46,11 @@ def check(config, mechanisms):
 
 def error_study(config, mechanism, steps, out, overwrite):
     from core.linkage_config import load_linkage_config
+    from core.linkage_study import choose_kernels
     from core.linkage_study import error_study as run
 
     folder, overwrite = resolve_output(out, overwrite)
+    choose_kernels(config, [mechanism] if mechanism else None, "qsm")
     cfg = load_linkage_config(config)
     steps = linkage_steps(steps, cfg)
     with progress_bar(len(steps or cfg.qsm_steps), "error-study") as tick:

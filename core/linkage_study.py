@@ -304,13 +304,24 @@ def choose_kernels(path, mechanisms=None, model: str = "ksm") -> str | None:
     from core.config import config_document
 
     if model != "ksm":
-        return kernels.compiled_run()
+        return compile_in_children(kernels.compiled_run())
     try:
         data = config_document(path)
         points, count = int(data["sweep"]["points"]), len(mechanisms or data["mechanisms"])
     except Exception:  # noqa: BLE001 - any problem is the config loader's to report
         return None
-    return kernels.choose(points * count * kernels.LINKAGE_WEIGHT, groups=("linkage",))
+    return compile_in_children(kernels.choose(points * count * kernels.LINKAGE_WEIGHT, groups=("linkage",)))
+
+
+def compile_in_children(mode: str) -> str:
+    """In the compiled ``mode``, have the generic model's kernels that numba's cache
+    lacks compiled in two children at once, and wait for them (``core.warmup``): this
+    process then only loads them. Returns ``mode``."""
+    if mode == "compiled":
+        from core.warmup import compile_groups
+
+        compile_groups([], ("linkage",))
+    return mode
 
 
 def select_mechanisms(cfg: LinkageStudyConfig, names=None) -> list[str]:
