@@ -10,8 +10,8 @@ from core.model.errors import LinkageEquilibriumNotFound, LinkageWorkspaceExit
 from core.model.jit import njit
 from . import ksm, qsm, qsm_variants
 from .arrays import Linkage, new_work
-from .kinematics import configure
-from .statics import joint_angle, spring_length, statics_into, transmission_into
+from .entry import configure, statics_into, transmission_into
+from .statics import joint_angle, spring_length
 from .arrays import PRISMATIC, ROTARY
 
 MAX_EVENT_ROWS = 64
