@@ -98,12 +98,19 @@ def _entry(config: StudyConfig, study: str, fmt: str, run: RunResult | None, **e
     return {**base, **extra}
 
 
+def resolved_yaml(config: StudyConfig) -> str:
+    """The resolved config as the YAML text every file of a study carries."""
+    return yaml.safe_dump(config.resolved, sort_keys=False)
+
+
 def write_run(session, config: StudyConfig, run: RunResult, study: str,
-              machine: dict | None = None) -> None:
-    """Stage the Parquet table and MCAP recording of one run in ``session``."""
+              machine: dict | None = None, config_yaml: str | None = None) -> None:
+    """Stage the Parquet table and MCAP recording of one run in ``session``.
+    ``config_yaml``: ``resolved_yaml(config)``, dumped once by a study of several runs."""
     from core.datasets import mcap_frames, run_column_chunks, write_mcap, write_parquet_chunks
 
-    config_yaml = yaml.safe_dump(config.resolved, sort_keys=False)
+    if config_yaml is None:
+        config_yaml = resolved_yaml(config)
     mech = config.mechanisms[run.mechanism]
     run_info = {"kind": run.kind, "mechanism": run.mechanism, "model": run.model,
                 "step_m": run.step, "rows": run.rows}
@@ -161,8 +168,9 @@ def sweep_study(config: StudyConfig, out: str | os.PathLike, *, mechanisms=None,
         else:
             compile_in_children([], groups=("ksm",))
         runs = []
+        config_yaml = resolved_yaml(config)
         for run in iter_sweep(config, mechanisms, model, steps, exact, progress, variant):
-            write_run(session, config, run, "sweep", machine)
+            write_run(session, config, run, "sweep", machine, config_yaml)
             tick(progress, f"wrote {run.name}")
             if keep_runs:
                 runs.append(run)
@@ -197,21 +205,23 @@ def error_study(config: StudyConfig, out: str | os.PathLike, *, mechanism: str |
         session.claim(files)
         compile_in_children(canonical_variants(variants if variants is not None else [PAPER_VARIANT]))
         result = run_error_study(config, mechanism, steps, progress, variants, variant_runs)
+        config_yaml = resolved_yaml(config)
         for run in result.runs:
-            write_run(session, config, run, "error-study", machine)
+            write_run(session, config, run, "error-study", machine, config_yaml)
             tick(progress, f"wrote {run.name}")
         if result.paper_runs:
-            _write_error_summary(session, config, result, machine)
+            _write_error_summary(session, config, result, machine, config_yaml)
         if result.variant_records is not None:
             study["variants"] = result.variants
-            _write_variant_summary(session, config, result, machine)
+            _write_variant_summary(session, config, result, machine, config_yaml)
         study["timings"] = {"warmup_s": result.warmup_time,
                             "total_s": time.perf_counter() - t0}
         manifest = session.commit()
         return StudyOutput(manifest, session.entries, result.runs, result)
 
 
-def _write_error_summary(session, config: StudyConfig, result: ErrorStudy, machine: dict) -> None:
+def _write_error_summary(session, config: StudyConfig, result: ErrorStudy, machine: dict,
+                         config_yaml: str) -> None:
     """Stage ``error_<m>.parquet``: one row per step of the paper's QSM (Fig. 6)."""
     from core.datasets import write_parquet
 
@@ -220,14 +230,15 @@ def _write_error_summary(session, config: StudyConfig, result: ErrorStudy, machi
     prov = _provenance(config, "error-study", {"mechanism": result.mechanism,
                                                "timings": timings, "machine": machine})
     write_parquet(session.stage(name), result.summary_columns(),
-                  config_yaml=yaml.safe_dump(config.resolved, sort_keys=False), provenance=prov)
+                  config_yaml=config_yaml, provenance=prov)
     paper = result.paper_runs
     session.add(name, _entry(config, "error-study", "parquet", None, kind="error",
                              mechanism=result.mechanism, step=None,
                              steps=[r.step for r in paper], rows=len(paper), timings=timings))
 
 
-def _write_variant_summary(session, config: StudyConfig, result: ErrorStudy, machine: dict) -> None:
+def _write_variant_summary(session, config: StudyConfig, result: ErrorStudy, machine: dict,
+                           config_yaml: str) -> None:
     """Stage ``variants_<m>.parquet``: one row per (step, variant) of the variant error
     study; its measured wall times go to the provenance and the manifest only."""
     from core.datasets import write_parquet
@@ -241,7 +252,7 @@ def _write_variant_summary(session, config: StudyConfig, result: ErrorStudy, mac
                                                "variants": result.variants,
                                                "timings": timings, "machine": machine})
     write_parquet(session.stage(name), result.variant_columns(),
-                  config_yaml=yaml.safe_dump(config.resolved, sort_keys=False), provenance=prov)
+                  config_yaml=config_yaml, provenance=prov)
     session.add(name, _entry(config, "error-study", "parquet", None, kind="variants",
                              mechanism=result.mechanism, step=None, steps=result.steps,
                              variants=result.variants, rows=len(result.variant_records),
