@@ -421,16 +421,19 @@ def run_error_study(config: StudyConfig, mechanism: str | None = None, steps=Non
 def _variant_study(config: StudyConfig, name: str, steps, study: ErrorStudy) -> None:
     """The variant error study of ``core.variant_study``, one step at a time (each with
     its own number of timed repeats), into ``study``; records in the order steps x variants."""
+    from core.model import ksm
     from core.variant_study import run_variant_error_study
 
     p = config.mechanisms[name].design.as_vector()
+    # Each QSM run's reference holds the exact KSM on its step's grid at its grid rows.
+    references = {r.step: r.reference.rows[r.sweep.rows[:, ksm.C_EVENT] == 0.0] for r in study.runs}
     t0 = time.perf_counter()
     study.variant_records = []
     for step in steps:
         repeats = variant_timing_repeats(len(qsm_points(config, step)) - 1)
         records, _ = _model_call(config, name, "qsm variants", run_variant_error_study, p,
                                  config.sweep.rho0_start, config.sweep.rho0_stop, [step],
-                                 study.variants, repeats=repeats)
+                                 study.variants, repeats=repeats, references=references)
         study.variant_records += records
         study.variant_repeats[step] = repeats
     study.variant_wall_time = time.perf_counter() - t0

@@ -34,16 +34,17 @@ SWITCHING = {"exact": True, "paper": False}
 DEFAULT_ERROR_MECHANISM = "a"
 #: The paper's QSM (Sect. 3.3.3): the default variant everywhere.
 PAPER_VARIANT = "paper"
-#: Timed runs per (variant, step) in the variant error study, the median kept: enough
-#: that every variant steps about VARIANT_TIMED_STEPS times in all (a 100-step run lasts
-#: ~0.1 ms, where one measurement is noise), at least VARIANT_TIMING_REPEATS.
-VARIANT_TIMING_REPEATS = 3
+#: Timed runs per (variant, step) in the variant error study, the median kept: the
+#: fewest whose steps add up to VARIANT_TIMED_STEPS (a 100-step run lasts ~0.1 ms, where
+#: one measurement is noise; one run of 10^5 steps lasts ~0.1 s, a measurement of its own).
 VARIANT_TIMED_STEPS = 20_000
+#: Runs per variant the kernel choice (``choose_kernels``) counts for the variant study.
+VARIANT_TIMING_REPEATS = 3
 
 
 def variant_timing_repeats(steps: int) -> int:
     """Timed runs of a variant over ``steps`` QSM steps (the median of them is kept)."""
-    return max(VARIANT_TIMING_REPEATS, math.ceil(VARIANT_TIMED_STEPS / max(1, steps)))
+    return max(1, math.ceil(VARIANT_TIMED_STEPS / max(1, steps)))
 
 
 Progress = Callable[[str], None]  # called with a short label after each unit of work

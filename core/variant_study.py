@@ -36,7 +36,7 @@ RECORD_UNITS = {
 
 
 def run_variant_error_study(p, rho0_start: float, rho0_stop: float, steps, variants=(DEFAULT_VARIANT,),
-                            *, repeats: int = 1) -> list[dict]:
+                            *, repeats: int = 1, references=None) -> list[dict]:
     """One record per (step, variant): the th_p and th_q errors against the exact KSM and the wall time.
 
     ``reference_error_theta_p_rad`` is the KSM reference's own error on that
@@ -46,8 +46,10 @@ def run_variant_error_study(p, rho0_start: float, rho0_stop: float, steps, varia
     ``p``: FingerDesign or design vector; ``rho0_start``, ``rho0_stop`` [m];
     ``steps``: QSM step sizes [m]; ``variants``: names of
     ``core.model.api_variants.VARIANTS``; the wall time is the median of
-    ``repeats`` runs. Records are dicts with the keys of ``RECORD_UNITS``, in
-    the order steps x variants as given. Raises ``ModelError`` if a run fails.
+    ``repeats`` runs; ``references``: step -> the exact KSM's rows on that
+    step's grid without event rows (``reference_rows``), where already computed.
+    Records are dicts with the keys of ``RECORD_UNITS``, in the order steps x
+    variants as given. Raises ``ModelError`` if a run fails.
     """
     p = design_vector(p)
     names = [canonical_variant(v) for v in variants]
@@ -55,9 +57,9 @@ def run_variant_error_study(p, rho0_start: float, rho0_stop: float, steps, varia
     records = []
     for step in steps:
         grid = qsm_grid(rho0_start, rho0_stop, float(step))
-        # Rows only (no derived columns): at 0.2 um these are 10^5 points.
-        ref_rows = ksm_rows(p, grid, exact=True)
-        ref_rows = ref_rows[ref_rows[:, ksm.C_EVENT] == 0.0]
+        ref_rows = (references or {}).get(step)
+        if ref_rows is None:
+            ref_rows = reference_rows(p, grid)
         start = ref_rows[0]
         ref_th_q = distal_angles(ref_rows, p)
         polished = polished_rows(ref_rows, p, POLISH_ITERATIONS)
@@ -72,6 +74,13 @@ def run_variant_error_study(p, rho0_start: float, rho0_stop: float, steps, varia
             record["reference_error_theta_p_rad"] = ref_error
             records.append(record)
     return records
+
+
+def reference_rows(p, grid) -> np.ndarray:
+    """The exact KSM's sweep rows (``ksm.C_*``; no derived columns: at 0.2 um these are
+    10^5 points) on ``grid`` [m], without the rows of located contact events."""
+    rows = ksm_rows(p, grid, exact=True)
+    return rows[rows[:, ksm.C_EVENT] == 0.0]
 
 
 def _record(name, step, grid, rows, ref_rows, ref_th_q, p, wall) -> dict:

@@ -314,7 +314,9 @@ def test_error_study_variants_summary(tmp_path):
     assert all(listed[v] == pytest.approx(orders[v], rel=1e-9) for v in orders if orders[v] is not None)
     # the measured wall times are provenance (timings.runs), merged back by variant_records
     records = variant_records(path)
-    assert all(r["wall_time_s"] > 0 and r["repeats"] >= 3 for r in records)
+    # timed runs: the fewest whose steps add up to 20,000 (200 of 100 steps, 20 of 1,000)
+    assert [r["repeats"] for r in records if r["variant"] == "paper"] == [200, 20]
+    assert all(r["wall_time_s"] > 0 for r in records)
     assert [r["cost_ratio_to_paper"] for r in records if r["variant"] == "paper"] == [1.0, 1.0]
     assert "event+corrector" in result.stdout and "n/a" in result.stdout
     assert f"{orders['corrector']:.2f}" in result.stdout

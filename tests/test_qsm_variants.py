@@ -17,7 +17,9 @@ from core.model.mechanism import event_values
 from core.model.qsm_variants import VARIANT_KERNELS, distal_angles, polished_rows
 from core.model.statics import residual
 from core.model.stiffness import generalized_stiffness, transmission
-from core.variant_study import ERROR_FLOOR_RAD, fit_order, fitted_orders, run_variant_error_study
+from core.variant_study import (
+    ERROR_FLOOR_RAD, fit_order, fitted_orders, reference_rows, run_variant_error_study,
+)
 
 START, STOP = 15e-3, 35e-3  # [m] the paper's sweep (reading R11)
 
@@ -212,6 +214,20 @@ def test_error_study_records(designs):
     assert orders["event+corrector"] > 3.0
 
 
+def test_error_study_records_from_given_references(designs):
+    """References passed in (as the error study's own runs hold them) give the records
+    computed from scratch, every number but the measured times to the bit; a step
+    without one is computed."""
+    steps, names = [0.4e-3, 0.2e-3], ["paper", "event"]
+    own = run_variant_error_study(designs["a"], START, STOP, steps, names)
+    refs = {0.4e-3: reference_rows(designs["a"], api.qsm_grid(START, STOP, 0.4e-3))}
+    given = run_variant_error_study(designs["a"], START, STOP, steps, names, references=refs)
+    assert refs[0.4e-3].shape[0] == 51 and not refs[0.4e-3][:, ksm.C_EVENT].any()  # 20 mm / 0.4 mm + 1
+    timed = {"wall_time_s", "time_per_step_s"}
+    assert [{k: v for k, v in r.items() if k not in timed} for r in given] == \
+        [{k: v for k, v in r.items() if k not in timed} for r in own]
+
+
 def test_fit_order_recovers_a_power_law_and_skips_the_floor():
     steps = np.array([1e-3, 1e-4, 1e-5, 1e-6])
     assert fit_order(steps, 3.0 * steps**2, floor=0.0) == pytest.approx(2.0)
@@ -235,3 +251,14 @@ def test_variant_figures(designs):
     assert "[s]" in fig2.axes[0].get_xlabel()
     line = [l for l in fig2.axes[0].get_lines() if l.get_label() == "paper"][0]
     np.testing.assert_allclose(line.get_xdata(), [r["wall_time_s"] for r in records if r["variant"] == "paper"])
+
+
+def test_variant_timing_repeats_add_up_to_the_timed_steps():
+    """The fewest timed runs whose steps add up to VARIANT_TIMED_STEPS, at least one."""
+    from core.study_plan import VARIANT_TIMED_STEPS, variant_timing_repeats
+
+    for steps in (1, 100, 999, 1_000, 10_000, 19_999, 20_000, 100_000, 10**6):
+        n = variant_timing_repeats(steps)
+        assert n >= 1 and n * steps >= VARIANT_TIMED_STEPS
+        assert n == 1 or (n - 1) * steps < VARIANT_TIMED_STEPS
+    assert variant_timing_repeats(100_000) == 1 and variant_timing_repeats(10_000) == 2
