@@ -113,6 +113,17 @@ class RunResult:
             raise ValueError(f"run {self.name} has no KSM reference")
         return {k: self.sweep[k] - self.reference[k] for k in ("theta_p", "theta_q", "rho")}
 
+    @cached_property
+    def errors(self) -> "ErrorMeasures":
+        """The largest and the final |QSM - KSM| of the run (``ErrorMeasures``), from its
+        table part by part; writing the table (``study_output.write_run``) sets it on the way."""
+        from core.datasets import run_column_chunks
+
+        measures = ErrorMeasures()
+        for cols in run_column_chunks(self.sweep, self.reference):
+            measures.add(cols)
+        return measures
+
     def timings(self) -> dict:
         """Measured wall times [s] and iteration counts, for provenance and the manifest."""
         out = {"wall_s": self.wall_time, "iterations": self.iterations}
@@ -122,6 +133,34 @@ class RunResult:
             out.update(reference_wall_s=self.reference_wall_time,
                        reference_iterations=self.reference_iterations)
         return out
+
+
+class ErrorMeasures:
+    """|QSM - KSM| of theta_p [rad], theta_q [rad] and rho [m] over a run: the largest,
+    the final one, and the row of theta_p's largest (the first, as ``np.argmax``),
+    gathered from the run's table (``core.datasets.run_columns``) part by part, in order."""
+
+    QUANTITIES = ("theta_p", "theta_q", "rho")
+
+    def __init__(self):
+        self.largest = {k: -math.inf for k in self.QUANTITIES}
+        self.final = {k: math.nan for k in self.QUANTITIES}
+        self.row_of_largest_theta_p = 0
+        self._rows = 0
+
+    def add(self, cols: dict) -> None:
+        """The next part of the table: its ``err_*`` columns."""
+        for k in self.QUANTITIES:
+            e = np.abs(cols[f"err_{k}"])
+            if e.size == 0:
+                continue
+            i = int(np.argmax(e))  # a NaN is the largest, as for np.max and np.argmax
+            if not math.isnan(self.largest[k]) and (math.isnan(e[i]) or e[i] > self.largest[k]):
+                self.largest[k] = e[i]
+                if k == "theta_p":
+                    self.row_of_largest_theta_p = self._rows + i
+            self.final[k] = e[-1]
+        self._rows += len(cols["err_theta_p"])
 
 
 @dataclass
@@ -153,17 +192,16 @@ class ErrorStudy:
         counts and error measures."""
         rows = []
         for run in self.paper_runs:
-            err = {k: np.abs(v) for k, v in run.discrepancy().items()}
-            worst = int(np.argmax(err["theta_p"]))
+            err = run.errors
             rows.append({
                 "step": run.step, "points": run.rows, "qsm_iterations": run.iterations,
                 "ksm_newton_iterations": run.reference_iterations,
-                "max_abs_err_theta_p": err["theta_p"].max(),
-                "final_abs_err_theta_p": err["theta_p"][-1],
-                "max_abs_err_theta_q": err["theta_q"].max(),
-                "final_abs_err_theta_q": err["theta_q"][-1],
-                "max_abs_err_rho": err["rho"].max(), "final_abs_err_rho": err["rho"][-1],
-                "rho0_at_max_err_theta_p": run.sweep["rho0"][worst],
+                "max_abs_err_theta_p": err.largest["theta_p"],
+                "final_abs_err_theta_p": err.final["theta_p"],
+                "max_abs_err_theta_q": err.largest["theta_q"],
+                "final_abs_err_theta_q": err.final["theta_q"],
+                "max_abs_err_rho": err.largest["rho"], "final_abs_err_rho": err.final["rho"],
+                "rho0_at_max_err_theta_p": run.sweep["rho0"][err.row_of_largest_theta_p],
             })
         return {k: np.array([r[k] for r in rows]) for k in rows[0]} if rows else {}
 

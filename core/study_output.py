@@ -21,7 +21,9 @@ import numpy as np
 import yaml
 
 from core.config import StudyConfig
-from core.runs import ErrorStudy, RunResult, compile_in_children, iter_sweep, run_error_study
+from core.runs import (
+    ErrorMeasures, ErrorStudy, RunResult, compile_in_children, iter_sweep, run_error_study,
+)
 from core.study_plan import (
     PAPER_VARIANT, VARIANT_TIMING_REPEATS, Progress, canonical_variants, choose_kernels,
     default_error_mechanism, planned_error_files, planned_sweep_files, step_label, sweep_variant,
@@ -121,8 +123,12 @@ def write_run(session, config: StudyConfig, run: RunResult, study: str,
     diagnostics = run.diagnostics.as_dict() if run.diagnostics is not None else None
     t0 = time.perf_counter()
     name = f"{run.name}.parquet"
-    write_parquet_chunks(session.stage(name), run_column_chunks(run.sweep, run.reference),
+    measures = ErrorMeasures() if run.reference is not None else None
+    chunks = run_column_chunks(run.sweep, run.reference)
+    write_parquet_chunks(session.stage(name), chunks if measures is None else _measured(chunks, measures),
                          config_yaml=config_yaml, provenance=prov, diagnostics=diagnostics)
+    if measures is not None:
+        run.errors = measures  # gathered from the parts as they were written
     session.add(name, _entry(config, study, "parquet", run, write_s=time.perf_counter() - t0))
     t0 = time.perf_counter()
     name = f"{run.name}.mcap"
@@ -134,6 +140,13 @@ def write_run(session, config: StudyConfig, run: RunResult, study: str,
     session.add(name, _entry(config, study, "mcap", run, frames=info["frames"],
                              stride=info["stride"], log_period_ns=info["log_period_ns"],
                              write_s=time.perf_counter() - t0))
+
+
+def _measured(chunks, measures: ErrorMeasures):
+    """``chunks`` (a run's table part by part), each added to ``measures`` as it passes."""
+    for cols in chunks:
+        measures.add(cols)
+        yield cols
 
 
 def sweep_study(config: StudyConfig, out: str | os.PathLike, *, mechanisms=None,

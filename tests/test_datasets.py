@@ -118,6 +118,8 @@ def test_error_summary_table(paper, tmp_path):
         run = pd.read_parquet(tmp_path / f"qsm_a_{step}.parquet")
         assert table["max_abs_err_theta_p"][i] == run["err_theta_p"].abs().max()
         assert table["final_abs_err_theta_q"][i] == abs(run["err_theta_q"].iloc[-1])
+        assert table["max_abs_err_rho"][i] == run["err_rho"].abs().max()
+        assert table["rho0_at_max_err_theta_p"][i] == run["rho0"][run["err_theta_p"].abs().idxmax()]
         assert table["ksm_newton_iterations"][i] == result.runs[i].reference_iterations
     # first order: ten times smaller steps, several times smaller error
     assert table["max_abs_err_theta_p"][1] < table["max_abs_err_theta_p"][0] / 3
@@ -125,6 +127,26 @@ def test_error_summary_table(paper, tmp_path):
     _, prov = datasets.parquet_metadata(tmp_path / "error_a.parquet")
     assert [r["iterations"] for r in prov["timings"]["runs"]] == [100, 1000]
     assert all(r["wall_s"] > 0 and r["reference_wall_s"] > 0 for r in prov["timings"]["runs"])
+
+
+def test_error_measures_gathered_part_by_part_equal_those_of_the_whole_run(paper):
+    run = runs.run_qsm(paper, "a", 2e-5)
+    whole = {k: np.abs(v) for k, v in run.discrepancy().items()}
+    measures = runs.ErrorMeasures()
+    for cols in datasets.run_column_chunks(run.sweep, run.reference, rows=64):  # 1001 rows: 16 parts
+        measures.add(cols)
+    for k, e in whole.items():
+        assert measures.largest[k] == e.max() and measures.final[k] == e[-1], k
+    assert measures.row_of_largest_theta_p == int(np.argmax(whole["theta_p"])) > 64
+    assert run.errors.largest == measures.largest  # computed on use, without a write
+
+    # a NaN is the largest, at its first row, as np.max and np.argmax have it
+    parts = [np.array([1.0, -3.0]), np.array([2.0, np.nan]), np.array([np.nan, 5.0])]
+    nan = runs.ErrorMeasures()
+    for e in parts:
+        nan.add({"err_theta_p": e, "err_theta_q": -e, "err_rho": e})
+    assert math.isnan(nan.largest["theta_p"]) and nan.row_of_largest_theta_p == 3
+    assert nan.final["rho"] == 5.0
 
 
 # --- MCAP --------------------------------------------------------------------
