@@ -17,7 +17,7 @@ from click.testing import CliRunner
 from core.config import load_config
 from core.model import qg2011
 from core.model.design import I_THPC
-from core.output import read_manifest
+from core.output import STAGE_PREFIX, read_manifest
 from core.report import build, figures, tables
 from tests.validation_run import check_section, validate_into
 
@@ -83,7 +83,8 @@ def test_report_files_exist_and_are_not_empty(built):
     from PIL import Image
     with Image.open(folder / "grasp.gif") as gif:
         assert gif.n_frames >= 30
-    assert not [p for p in built["out"].iterdir() if ".tmp-" in p.name or ".old-" in p.name]
+    assert not [p for p in built["out"].iterdir()
+                if ".tmp-" in p.name or ".old-" in p.name or p.name.startswith(STAGE_PREFIX)]
 
 
 def test_html_references_only_files_that_exist(built):
@@ -382,6 +383,38 @@ def test_envelope_keeps_extremes():
 
 
 @pytest.mark.slow
+def test_ksm_figures_drawn_beside_the_error_study_are_those_drawn_here(built, tmp_path):
+    """The KSM figures and grasp.gif (drawn by a forked child while the error study ran,
+    on two CPUs) are the bytes this process draws from the same datasets."""
+    cfg = load_config(built["config"])
+    ksm = {m: pd.read_parquet(built["out"] / f"ksm_{m}.parquet") for m in cfg.mechanisms}
+    designs = {m: mech.design.as_vector() for m, mech in cfg.mechanisms.items()}
+    name = "a"
+    distal = cfg.mechanisms[name].drawing.n
+    build.write_images(build.ksm_figure_makers(ksm, designs, name, distal), tmp_path)
+    build.write_grasp_gif(ksm, designs, name, distal, tmp_path)
+    files = [f"{stem}.{ext}" for stem in build.KSM_FIGURES for ext in ("png", "svg")] + ["grasp.gif"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(files)
+    for f in files:
+        assert (tmp_path / f).read_bytes() == (built["page"].parent / f).read_bytes(), f
+
+
+def test_ksm_figures_child_that_fails_is_an_error_and_leaves_nothing(tmp_path):
+    from core.processes import fork_workers
+
+    if fork_workers() < 2:
+        pytest.skip("one CPU: the KSM figures are drawn in the command's own process")
+    cfg = load_config(small_config(tmp_path))
+    early = build.KsmFigures(cfg, tmp_path)
+    early.start([f"missing_{m}.parquet" for m in cfg.mechanisms])  # the child cannot read them
+    try:
+        with pytest.raises(RuntimeError, match="KSM figures failed in their process"):
+            early.collect(tmp_path)
+    finally:
+        early.close()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(STAGE_PREFIX)]
+
+
 def test_cli_report_on_the_papers_config(tmp_path):
     """The paper's config (QSM down to 0.2 um, 10^5 steps) through the real CLI."""
     from cli.main import main

@@ -47,23 +47,38 @@ def finger_poses(df) -> list[dict]:
     return poses
 
 
-def figure_makers(data: ReportData) -> dict:
-    """The page's figures: stem -> a function drawing it (a new matplotlib figure)."""
+#: The figures drawn from the KSM datasets alone (``ksm_figure_makers``).
+KSM_FIGURES = ("fig4", "fig5", "finger", "margins")
+
+
+def ksm_figure_makers(ksm: dict, designs: dict, name: str, distal_length: float) -> dict:
+    """The figures of the KSM sweeps (``KSM_FIGURES``): stem -> a function drawing it.
+    ``ksm``: mechanism -> dataset table; ``name``: the mechanism of Fig. 4 and the finger;
+    ``distal_length``: its drawn second phalanx [m]."""
     from core.report import figures as F
     from core.report.tables import EJECTION_TOL_N
 
-    name = data.figure_mechanism
-    df, p = data.ksm[name], data.designs[name]
-    errors = {step: (q["rho0"].to_numpy(), q["err_theta_p"].to_numpy()) for step, q in data.qsm.items()}
-    limits = F.finger_limits(df, p, data.distal_length)
-    makers = {
+    df, p = ksm[name], designs[name]
+    limits = F.finger_limits(df, p, distal_length)
+    return {
         "fig4": lambda: F.plot_fig4(df, title=f"Fig. 4: mechanism ({name}), configuration and actuator length"),
-        "fig5": lambda: F.plot_fig5(data.ksm, p),
-        "fig6": lambda: F.plot_fig6(errors, stages=df),
-        "finger": lambda: F.plot_finger_sequence(finger_poses(df), p, distal_length=data.distal_length,
+        "fig5": lambda: F.plot_fig5(ksm, p),
+        "finger": lambda: F.plot_finger_sequence(finger_poses(df), p, distal_length=distal_length,
                                                  limits=limits),
-        "margins": lambda: F.plot_margins(data.ksm, tolerance=EJECTION_TOL_N),
+        "margins": lambda: F.plot_margins(ksm, tolerance=EJECTION_TOL_N),
     }
+
+
+def figure_makers(data: ReportData) -> dict:
+    """The page's figures: stem -> a function drawing it (a new matplotlib figure)."""
+    from core.report import figures as F
+
+    name = data.figure_mechanism
+    df = data.ksm[name]
+    errors = {step: (q["rho0"].to_numpy(), q["err_theta_p"].to_numpy()) for step, q in data.qsm.items()}
+    ksm = ksm_figure_makers(data.ksm, data.designs, name, data.distal_length)
+    makers = {"fig4": ksm["fig4"], "fig5": ksm["fig5"], "fig6": lambda: F.plot_fig6(errors, stages=df),
+              "finger": ksm["finger"], "margins": ksm["margins"]}
     if data.variant_records is not None:
         from core.report import variant_figures as V
         makers["variants_step"] = lambda: V.plot_error_vs_step(data.variant_records)
@@ -109,40 +124,120 @@ def write_pdf(makers: dict, path: Path) -> None:
             F.close(fig)
 
 
-def write_pdf_and_gif(makers: dict, data: ReportData, folder: Path, child: bool = False) -> None:
-    """``figures.pdf`` (``write_pdf``) and ``grasp.gif`` in ``folder``; ``child``: in a
-    forked process (``core.processes.quiet_child``)."""
-    from core.processes import quiet_child
+def write_grasp_gif(ksm: dict, designs: dict, name: str, distal_length: float, folder: Path) -> None:
+    """``grasp.gif`` of mechanism ``name`` in ``folder`` (arguments as ``ksm_figure_makers``)."""
     from core.report import figures as F
+
+    F.animate_grasp(ksm[name], designs[name], folder / "grasp.gif", distal_length=distal_length)
+
+
+def write_pdf_and_gif(makers: dict, data: ReportData, folder: Path, child: bool = False,
+                      gif: bool = True) -> None:
+    """``figures.pdf`` (``write_pdf``) and, with ``gif``, ``grasp.gif`` in ``folder``;
+    ``child``: in a forked process (``core.processes.quiet_child``)."""
+    from core.processes import quiet_child
 
     if child:
         quiet_child()
 
     write_pdf(makers, folder / "figures.pdf")
-    name = data.figure_mechanism
-    F.animate_grasp(data.ksm[name], data.designs[name], folder / "grasp.gif",
-                    distal_length=data.distal_length)
+    if gif:
+        write_grasp_gif(data.ksm, data.designs, data.figure_mechanism, data.distal_length, folder)
 
 
-def make_figures(data: ReportData, folder: Path, progress: Progress | None = None) -> dict[str, list[str]]:
+class KsmFigures:
+    """The KSM figures (``KSM_FIGURES``, PNG + SVG) and ``grasp.gif``, drawn by a forked
+    child from the KSM datasets while this process runs the error study.
+
+    ``start(ksm_files)`` (``gather``'s ``ksm_written``) forks the child, which reads the
+    datasets as ``read_data`` does and draws into a folder of its own in ``out_dir``;
+    ``collect`` waits for it and moves the files into the report's folder; ``close``
+    ends a child still running and removes its folder."""
+
+    def __init__(self, config, out_dir: Path):
+        self.config, self.out_dir = config, Path(out_dir)
+        self.child, self.folder = None, None
+
+    def start(self, ksm_files) -> None:
+        import os
+        import tempfile
+
+        from core.output import STAGE_PREFIX
+        from core.processes import fork_context, fork_workers
+
+        if fork_workers() < 2:
+            return
+        # Named as a staging folder: left by a process that died, the next run removes it.
+        self.folder = Path(tempfile.mkdtemp(prefix=f"{STAGE_PREFIX}{os.getpid()}-", dir=self.out_dir))
+        self.child = fork_context().Process(target=self._draw, args=(list(ksm_files),),
+                                            name="finger-report-ksm-figures")
+        self.child.start()
+
+    def _draw(self, ksm_files) -> None:
+        import pandas as pd
+
+        from core.processes import quiet_child
+
+        quiet_child()
+        config = self.config
+        name = figure_mechanism(config)
+        ksm = {m: pd.read_parquet(self.out_dir / f) for m, f in zip(config.mechanisms, ksm_files)}
+        designs = {m: mech.design.as_vector() for m, mech in config.mechanisms.items()}
+        distal_length = config.mechanisms[name].drawing.n
+        write_images(ksm_figure_makers(ksm, designs, name, distal_length), self.folder)
+        write_grasp_gif(ksm, designs, name, distal_length, self.folder)
+
+    @property
+    def started(self) -> bool:
+        return self.child is not None
+
+    def collect(self, folder: Path) -> None:
+        """Wait for the child, then move its files into ``folder``."""
+        self.child.join()
+        if self.child.exitcode != 0:
+            raise RuntimeError(f"drawing the KSM figures failed in their process "
+                               f"(exit code {self.child.exitcode}; its traceback is above)")
+        for path in sorted(self.folder.iterdir()):
+            path.replace(folder / path.name)
+
+    def close(self) -> None:
+        import shutil
+
+        if self.child is not None and self.child.is_alive():  # this process failed or was interrupted
+            self.child.terminate()
+            self.child.join()
+        if self.folder is not None:
+            shutil.rmtree(self.folder, ignore_errors=True)
+
+
+def make_figures(data: ReportData, folder: Path, progress: Progress | None = None,
+                 ksm_figures: KsmFigures | None = None) -> dict[str, list[str]]:
     """Write every figure into ``folder`` (PNG + SVG each, figures.pdf, grasp.gif).
     Returns stem -> file names written.
 
     With two CPUs (``core.processes.fork_workers``) a forked child draws the PDF pages
     and the GIF while this process draws the PNG and SVG files: the same files as
-    drawing them all here."""
+    drawing them all here. ``ksm_figures``, if started, has drawn the KSM figures and
+    the GIF already; they are moved in."""
     from core.processes import fork_context, fork_workers
 
     makers = figure_makers(data)
+    early = ksm_figures is not None and ksm_figures.started
     child = None
     if fork_workers() > 1:
-        child = fork_context().Process(target=write_pdf_and_gif, args=(makers, data, folder, True),
+        child = fork_context().Process(target=write_pdf_and_gif,
+                                       args=(makers, data, folder, True, not early),
                                        name="finger-report-pdf-gif")
         child.start()
     try:
-        write_images(makers, folder, progress)
+        write_images({k: v for k, v in makers.items() if not (early and k in KSM_FIGURES)},
+                     folder, progress)
+        if early:
+            ksm_figures.collect(folder)
+            for stem in KSM_FIGURES:
+                _tick(progress, stem)
         if child is None:
-            write_pdf_and_gif(makers, data, folder)
+            write_pdf_and_gif(makers, data, folder, gif=not early)
         else:
             child.join()
     finally:
@@ -204,13 +299,20 @@ def build_report(config_path, out_dir, progress: Progress | None = None, *,
     report. The report folder is built in the run's staging folder and replaces the
     previous one in one commit, only once it is complete.
     """
+    from functools import partial
+
     config = load_config(config_path)
     out_dir = Path(out_dir)
-    data = gather(config, out_dir, overwrite=overwrite, progress=progress)
-    run_checks(data)
-    _tick(progress, "checks")
-    return write_report(out_dir, data, progress, figures=make_figures, facts=collect_facts,
-                        tables=make_tables, html=render_html)
+    ksm_figures = KsmFigures(config, out_dir)
+    try:
+        data = gather(config, out_dir, overwrite=overwrite, progress=progress,
+                      ksm_written=ksm_figures.start)
+        run_checks(data)
+        _tick(progress, "checks")
+        return write_report(out_dir, data, progress, figures=partial(make_figures, ksm_figures=ksm_figures),
+                            facts=collect_facts, tables=make_tables, html=render_html)
+    finally:
+        ksm_figures.close()
 
 
 def write_report(out_dir: Path, data, progress: Progress | None, *, figures, facts, tables, html) -> Path:

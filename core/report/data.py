@@ -121,9 +121,11 @@ def planned_steps(config: StudyConfig, out_dir: Path) -> int:
 
 
 def gather(config: StudyConfig, out_dir: Path, *, overwrite: bool = False,
-           progress: Progress | None = None) -> ReportData:
+           progress: Progress | None = None, ksm_written: Callable | None = None) -> ReportData:
     """The report's data: reuse the runs of ``out_dir`` made from this config, run
-    the missing studies there, then read every needed Parquet file."""
+    the missing studies there, then read every needed Parquet file.
+    ``ksm_written(ksm_files)``: called once the KSM datasets are in ``out_dir``,
+    before the error study runs, when it has to run."""
     from core import kernels, studies
 
     kernels.compiled_run()  # the error study's 10^5-step runs need the compiled kernels
@@ -143,6 +145,8 @@ def gather(config: StudyConfig, out_dir: Path, *, overwrite: bool = False,
         studies.sweep_study(config, out_dir, mechanisms=missing, model="ksm", exact=True,
                             overwrite=overwrite, progress=progress)
     if run_errors:
+        if ksm_written is not None:
+            ksm_written(ksm_files)
         # The page needs the variants' summary only: their per-run datasets (as large as
         # the paper's, 10^5 rows at 0.2 um) are `finger error-study --variants`'s.
         studies.error_study(config, out_dir, mechanism=name, overwrite=overwrite,
