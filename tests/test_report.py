@@ -382,18 +382,18 @@ def test_envelope_keeps_extremes():
     assert xs.size <= 1000 and ys.max() == y.max() and ys.min() == y.min()
 
 
-@pytest.mark.slow
 def test_ksm_figures_drawn_beside_the_error_study_are_those_drawn_here(built, tmp_path):
-    """The KSM figures and grasp.gif (drawn by a forked child while the error study ran,
-    on two CPUs) are the bytes this process draws from the same datasets."""
+    """The KSM figures (drawn by a forked child while the error study ran, on two CPUs)
+    are the bytes this process draws from the same datasets. (grasp.gif, drawn there by
+    the same function, is left out to keep the suite short: its 62 frames are the
+    longest drawing of the report.)"""
     cfg = load_config(built["config"])
     ksm = {m: pd.read_parquet(built["out"] / f"ksm_{m}.parquet") for m in cfg.mechanisms}
     designs = {m: mech.design.as_vector() for m, mech in cfg.mechanisms.items()}
     name = "a"
     distal = cfg.mechanisms[name].drawing.n
     build.write_images(build.ksm_figure_makers(ksm, designs, name, distal), tmp_path)
-    build.write_grasp_gif(ksm, designs, name, distal, tmp_path)
-    files = [f"{stem}.{ext}" for stem in build.KSM_FIGURES for ext in ("png", "svg")] + ["grasp.gif"]
+    files = [f"{stem}.{ext}" for stem in build.KSM_FIGURES for ext in ("png", "svg")]
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(files)
     for f in files:
         assert (tmp_path / f).read_bytes() == (built["page"].parent / f).read_bytes(), f
@@ -415,6 +415,7 @@ def test_ksm_figures_child_that_fails_is_an_error_and_leaves_nothing(tmp_path):
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(STAGE_PREFIX)]
 
 
+@pytest.mark.slow
 def test_cli_report_on_the_papers_config(tmp_path):
     """The paper's config (QSM down to 0.2 um, 10^5 steps) through the real CLI."""
     from cli.main import main
