@@ -131,7 +131,7 @@ def write_linkage_mcap(path, cfg, cl, run, *, config_yaml: str, provenance: dict
 
     from core.linkage_study import format_command
     from core.model.linkage.ksm import R_Q
-    from core.studies import tool_version
+    from core.study_output import tool_version
 
     cols = run.columns
     n = len(run)

@@ -1,6 +1,6 @@
 """Studies of a linkage-described finger: sweeps, QSM runs, checks, written as datasets.
 
-The generic counterpart of ``core.studies`` for configs with a ``linkage:``
+The generic counterpart of ``core.runs`` and ``core.study_output`` for configs with a ``linkage:``
 section (``core.linkage_config``). A run is a table of named columns, each
 with its unit and description: the command, every joint angle (``theta_<joint>``,
 tree and cut joints), each phalanx's angle relative to the previous one
@@ -31,8 +31,9 @@ from core.config import ConfigError
 from core.linkage_config import COMMANDS, CompiledLinkage, LinkageStudyConfig
 from core.model.errors import ModelError, WorkspaceExit
 from core.model.variant_names import DEFAULT_VARIANT as PAPER_VARIANT
-from core.studies import (StudyFailed, StudyInputError, canonical_variants, machine_info, step_label,
-                          tool_version)
+from core.runs import StudyFailed
+from core.study_output import machine_info, tool_version
+from core.study_plan import StudyInputError, canonical_variants, step_label
 
 #: [rad] errors below this are at the generic KSM reference's own accuracy (each point is
 #: polished to round-off, ~1e-12 rad): left out of the fitted orders of the variants.

@@ -10,7 +10,7 @@ land in the shared on-disk cache (numba writes
 its cache files atomically) and the parent only loads them. The parent waits
 for a group's kernels to be in the cache, not for the child to exit, so that
 ``finger report`` runs its KSM studies while the QSM's kernels still compile
-(``compile_groups``, through ``core.studies.compile_in_children``, called by
+(``compile_groups``, through ``core.runs.compile_in_children``, called by
 ``finger report``, ``error-study`` and ``sweep`` before their studies).
 
 Why children, for memory: numba keeps the LLVM modules of everything a process

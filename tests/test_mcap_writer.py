@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 from mcap.writer import CompressionType, Writer
 
-from core import datasets, studies
+from core import datasets, runs
 from core.config import load_config
 from core.mcap_writer import BatchWriter
 from core.model import qg2011
@@ -111,7 +111,7 @@ def _json_value(v):
 def qsm_run():
     """The paper's QSM at 20 um (1001 rows, three message blocks) with its KSM reference."""
     config = load_config(PAPER)
-    return config, studies.run_qsm(config, "a", 2e-5)
+    return config, runs.run_qsm(config, "a", 2e-5)
 
 
 def _recording(config, run, tmp_path, name, workers):

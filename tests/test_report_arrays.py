@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from matplotlib.backends.backend_pdf import PdfPages
 
-from core import studies
+from core import runs
 from core.config import load_config
 from core.model import qg2011
 from core.model.design import I_THPC, paper_design
@@ -23,7 +23,7 @@ from tests.test_datasets import PAPER
 @pytest.fixture(scope="module")
 def ksm_runs():
     config = load_config(PAPER)
-    return {m: studies.run_ksm(config, m).sweep for m in ("a", "d")}
+    return {m: runs.run_ksm(config, m).sweep for m in ("a", "d")}
 
 
 def test_contact_state_map_is_state_of_angles_at_every_point():

@@ -1,6 +1,6 @@
 """``build_report``: the studies a report needs, its figures, tables and one HTML page.
 
-Data flow: config -> studies (``core.studies``, written as Parquet + MCAP with
+Data flow: config -> studies (``core.runs``, ``core.study_output``, written as Parquet + MCAP with
 a manifest by the dataset layer) -> ``core.report.data`` reads the Parquet files
 back -> figures (``figures``) and tables (``tables``) -> the page
 (``core.report.page``) -> ``DIR/report/index.html``.

@@ -55,7 +55,7 @@ class ReportData:
 
 def figure_mechanism(config: StudyConfig) -> str:
     """The mechanism of Figs. 4 and 6: the error study's default (a, else the first)."""
-    from core.studies import DEFAULT_ERROR_MECHANISM
+    from core.study_plan import DEFAULT_ERROR_MECHANISM
     return DEFAULT_ERROR_MECHANISM if DEFAULT_ERROR_MECHANISM in config.mechanisms else next(iter(config.mechanisms))
 
 
@@ -64,14 +64,14 @@ def report_variants(config: StudyConfig) -> list[str] | None:
     paper's first (Fig. 6 needs it); None when the config lists none."""
     if not config.report_variants:
         return None
-    from core.studies import PAPER_VARIANT
+    from core.study_plan import PAPER_VARIANT
     return [PAPER_VARIANT, *(v for v in config.report_variants if v != PAPER_VARIANT)]
 
 
 def needed_files(config: StudyConfig) -> tuple[list[str], list[str]]:
     """Parquet files the report needs: (KSM of every mechanism, error study of Fig. 6
     with the variants' runs and summary if the config asks for variants)."""
-    from core.studies import planned_error_files, planned_sweep_files
+    from core.study_plan import planned_error_files, planned_sweep_files
     ksm = [f for f in planned_sweep_files(config) if f.endswith(".parquet")]
     err = [f for f in planned_error_files(config, figure_mechanism(config),
                                           variants=report_variants(config), variant_runs=False)
@@ -108,7 +108,7 @@ def reusable_files(config: StudyConfig, out_dir: Path) -> dict[str, dict]:
 
 def planned_steps(config: StudyConfig, out_dir: Path) -> int:
     """How many times ``build_report`` will call ``progress`` (for a bar's total)."""
-    from core.studies import error_study_ticks
+    from core.study_plan import error_study_ticks
 
     ksm, err = needed_files(config)
     fresh = reusable_files(config, Path(out_dir))
@@ -126,7 +126,9 @@ def gather(config: StudyConfig, out_dir: Path, *, overwrite: bool = False,
     the missing studies there, then read every needed Parquet file.
     ``ksm_written(ksm_files)``: called once the KSM datasets are in ``out_dir``,
     before the error study runs, when it has to run."""
-    from core import kernels, studies
+    from core import kernels
+    from core.runs import compile_in_children
+    from core.study_output import error_study, sweep_study
 
     kernels.compiled_run()  # the error study's 10^5-step runs need the compiled kernels
     out_dir = Path(out_dir)
@@ -140,17 +142,17 @@ def gather(config: StudyConfig, out_dir: Path, *, overwrite: bool = False,
     # (core.warmup). The checks after the studies call the KSM even when no study runs,
     # so its group is compiled whatever runs; the KSM studies run while the QSM's
     # kernels still compile, and the error study waits for them.
-    studies.compile_in_children(report_variants(config) or [],
+    compile_in_children(report_variants(config) or [],
                                 groups=("ksm", "qsm") if run_errors else ("ksm",), wait_for=("ksm",))
     if missing:
-        studies.sweep_study(config, out_dir, mechanisms=missing, model="ksm", exact=True,
+        sweep_study(config, out_dir, mechanisms=missing, model="ksm", exact=True,
                             overwrite=overwrite, progress=progress)
     if run_errors:
         if ksm_written is not None:
             ksm_written(ksm_files)
         # The page needs the variants' summary only: their per-run datasets (as large as
         # the paper's, 10^5 rows at 0.2 um) are `finger error-study --variants`'s.
-        studies.error_study(config, out_dir, mechanism=name, overwrite=overwrite,
+        error_study(config, out_dir, mechanism=name, overwrite=overwrite,
                             progress=progress, variants=report_variants(config),
                             variant_runs=False)
     release_free_memory()  # the studies' arrays, before the datasets are read back
@@ -187,7 +189,7 @@ def read_data(config: StudyConfig, out_dir: Path, ksm_files, err_files, reused=(
 
     from core.datasets import parquet_diagnostics, parquet_metadata, variant_records
     from core.output import read_manifest
-    from core.studies import PAPER_VARIANT
+    from core.study_plan import PAPER_VARIANT
 
     entries = {e["file"]: e for e in read_manifest(out_dir)["files"]}
     for f in [*ksm_files, *err_files]:

@@ -22,7 +22,7 @@ from core.model import layout, qg2011
 from core.model.design import (
     I_A, I_D, I_G, I_H, I_KP, I_KRHO, I_LP, I_PHI, I_TH10, I_TH20, I_TH30, I_TH40, I_THPC,
 )
-from core.studies import PAPER_WORKSPACE
+from core.checks import PAPER_WORKSPACE
 
 MM = 1e3
 #: The paper's timings (Sect. 3.3.2 and 3.3.3, Matlab): KSM per configuration [s],
@@ -212,8 +212,8 @@ def fig6_facts(facts: Facts, qsm: dict, name: str, p: np.ndarray) -> None:
 
 
 def step_key(step: float) -> str:
-    """'0.2mm', '20um': the file-name label of a QSM step [m] (as core.studies names files)."""
-    from core.studies import step_label
+    """'0.2mm', '20um': the file-name label of a QSM step [m] (as core.study_plan names files)."""
+    from core.study_plan import step_label
     return step_label(step)
 
 
