@@ -21,15 +21,16 @@ import math
 
 import numpy as np
 
+from .dense import solve_small
 from .jit import njit
 
-from .design import I_KRHO, I_L, I_TH10, I_THP0
 from .mechanism import (
     BOTH_CONTACTS, NO_CONTACT, contact_rule, event_index, event_values, fill_kinematics,
-    fill_springs, four_bar_workspace, frozen_l_q, new_workspace, state_after,
+    fill_springs, four_bar_workspace, frozen_l_q, new_workspace, state_after, torque_scale,
 )
 from .statics import borrowed, residual_into
 from .stiffness import stiffness_into, transmission_from_stiffness, transmission_from_workspace
+from .workspace import K_M, VEC_GUESS, VEC_STEP, VEC_SUBSTEP, VEC_T, VEC_TRIAL, W_KTERMS, W_RHO, W_VEC
 
 OK, NOT_CONVERGED, OUT_OF_WORKSPACE = 0, 1, 2
 RESIDUAL_TOL = 1e-10  # |S|_inf relative to the torque scale k_rho * rho0 * l
@@ -46,8 +47,8 @@ N_ROW = 8
 
 @njit(cache=True, inline='always')
 def residual_scale(p, rho0):
-    """Torque scale k_rho * rho0 * l [N*m] against which |S| is judged."""
-    return p[I_KRHO] * abs(rho0) * p[I_L]
+    """Torque scale [N*m] against which |S| is judged (``mechanism.torque_scale``)."""
+    return torque_scale(p, rho0)
 
 
 @njit(cache=True, inline='always')
@@ -70,16 +71,14 @@ def newton(psi, rho0, p, l_q, ws, S):
         return OUT_OF_WORKSPACE, 0, math.inf
     residual_into(psi, rho0, ws, S)
     norm = _max_abs(S)
-    trial = ws[19][0]  # W_VEC row 0
+    trial, dpsi = ws[W_VEC][VEC_TRIAL], ws[W_VEC][VEC_STEP]
     for it in range(MAX_NEWTON):
         if norm <= tol:
             return OK, it, norm
-        K = stiffness_into(rho0, ws)
-        det = K[0, 0] * K[1, 1] - K[0, 1] * K[1, 0]
+        det = solve_small(stiffness_into(rho0, ws), S, dpsi)  # dpsi = K_M^-1 S: the step is -dpsi
         if det == 0.0 or not math.isfinite(det):
             return NOT_CONVERGED, it, norm
-        d0 = -(K[1, 1] * S[0] - K[0, 1] * S[1]) / det
-        d1 = -(K[0, 0] * S[1] - K[1, 0] * S[0]) / det
+        d0, d1 = -dpsi[0], -dpsi[1]
         step = 1.0
         accepted = False
         for _ in range(50):
@@ -112,13 +111,12 @@ def polish(psi, rho0, p, l_q, ws, S):
     """
     psi, p, ws, S = borrowed(psi), borrowed(p), borrowed(ws), borrowed(S)
     norm = _max_abs(S)
-    K = stiffness_into(rho0, ws)
-    det = K[0, 0] * K[1, 1] - K[0, 1] * K[1, 0]
+    trial, dpsi = ws[W_VEC][VEC_TRIAL], ws[W_VEC][VEC_STEP]
+    det = solve_small(stiffness_into(rho0, ws), S, dpsi)  # the step is -dpsi
     if det == 0.0 or not math.isfinite(det):
         return
-    trial = ws[19][0]  # W_VEC row 0
-    trial[0] = psi[0] - (K[1, 1] * S[0] - K[0, 1] * S[1]) / det
-    trial[1] = psi[1] - (K[0, 0] * S[1] - K[1, 0] * S[0]) / det
+    trial[0] = psi[0] - dpsi[0]
+    trial[1] = psi[1] - dpsi[1]
     if fill_kinematics(trial[0], trial[1], p, l_q, ws):
         residual_into(trial, rho0, ws, S)
         if _max_abs(S) <= norm:
@@ -158,9 +156,9 @@ def _predict(psi_from, rho0_from, rho0_to, p, l_q, ws, out, ready):
         return
     if ready == EMPTY and not fill_kinematics(psi_from[0], psi_from[1], p, l_q, ws):
         return
-    T = ws[19][1]  # W_VEC row 1
+    T = ws[W_VEC][VEC_T]
     if ready == KINEMATICS_AND_K:
-        transmission_from_stiffness(ws[18][5], ws, T)  # W_KTERMS: K_M is term 5
+        transmission_from_stiffness(ws[W_KTERMS][K_M], ws, T)
     else:
         transmission_from_workspace(rho0_from, ws, T)
     if math.isfinite(T[0]) and math.isfinite(T[1]):
@@ -192,7 +190,7 @@ def _solve_from(psi_from, rho0_from, rho0_to, p, l_q, ws, S, psi_out, ready):
     """``solve_from``; ``ready``: what ``ws`` holds at psi_from (EMPTY, KINEMATICS or
     KINEMATICS_AND_K). Returns (status, iterations, |S|, what ``ws`` holds at psi_out)."""
     psi_from, p, ws, S, psi_out = borrowed(psi_from), borrowed(p), borrowed(ws), borrowed(S), borrowed(psi_out)
-    tmp, cur = ws[19][2], ws[19][3]  # W_VEC rows 2, 3
+    tmp, cur = ws[W_VEC][VEC_GUESS], ws[W_VEC][VEC_SUBSTEP]
     total = 0
     for guess_kind in range(2):
         if guess_kind == 0:
@@ -314,7 +312,7 @@ def _sweep(rho0s, p, psi_start, state0, l_q0, exact, out, ws, vecs):
         return 0, OUT_OF_WORKSPACE, 0, rho0s[0]
     # Start from the equilibrium at the unloaded actuator length rho(psi_start),
     # then continue in rho0 to the first grid point.
-    prev_rho0 = ws[3][0]
+    prev_rho0 = ws[W_RHO][0]
     status, it, _ = newton(prev, prev_rho0, p, l_q, ws, S)
     if status != OK:
         prev[0], prev[1] = psi_start[0], psi_start[1]

@@ -46,15 +46,15 @@ import math
 
 import numpy as np
 
+from .dense import solve_small
 from .jit import njit
 
 from . import qsm
 from .ksm import C_LQ, C_RHO0, C_STATE, C_TH1, C_THP, OK, OUT_OF_WORKSPACE, _write_row
 from .mechanism import (
-    BOTH_CONTACTS, FIRST_CONTACT, NO_CONTACT, contact_rule, event_index, event_values,
-    fill_kinematics, fill_springs, four_bar_workspace, frozen_l_q, new_workspace, state_after,
+    BOTH_CONTACTS, FIRST_CONTACT, NO_CONTACT, contact_rule, distal_angle, event_index, event_values,
+    fill_kinematics, fill_springs, four_bar, four_bar_workspace, frozen_l_q, new_workspace, state_after,
 )
-from .qg2011 import distal_angle, four_bar
 from .statics import borrowed, residual_into
 from .stiffness import stiffness_into, transmission_from_stiffness, transmission_from_workspace
 from .variant_names import DEFAULT_VARIANT, VARIANT_DESCRIPTIONS, VARIANTS, canonical_variant  # noqa: F401
@@ -77,18 +77,19 @@ def newton_once(psi, rho0, p, l_q, ws, S, T):
     No line search: the corrector is a single full step. ``ws`` holds the
     springs of the current contact state. The same K_M also gives ``T`` =
     K_M^-1 k_rho H^T at the configuration before the update (the tangent of
-    the next step, Eqs. 7, 11). Returns a status code.
+    the next step, Eqs. 7, 11). ``S`` is scratch (it ends holding K_M^-1 S).
+    Returns a status code.
     """
     if not fill_kinematics(psi[0], psi[1], p, l_q, ws):
         return OUT_OF_WORKSPACE
     residual_into(psi, rho0, ws, S)
     K = stiffness_into(rho0, ws)  # a view of the workspace's scratch
-    det = K[0, 0] * K[1, 1] - K[0, 1] * K[1, 0]
+    det = solve_small(K, S, S)  # S <- K_M^-1 S, the step with its sign reversed
     if det == 0.0 or not math.isfinite(det):
         return STEP_FAILED
     transmission_from_stiffness(K, ws, T)
-    psi[0] -= (K[1, 1] * S[0] - K[0, 1] * S[1]) / det
-    psi[1] -= (K[0, 0] * S[1] - K[1, 0] * S[0]) / det
+    psi[0] -= S[0]
+    psi[1] -= S[1]
     return OK
 
 
@@ -205,10 +206,10 @@ def contact_releases(idx, psi, rho0, p, state, l_q, ws, S):
     release = True
     if fill_kinematics(psi[0], psi[1], p, l_q, ws):
         residual_into(psi, rho0, ws, S)
-        K = stiffness_into(rho0, ws)  # a view of the workspace's scratch
-        det = K[0, 0] * K[1, 1] - K[0, 1] * K[1, 0]
-        d0 = -(K[1, 1] * S[0] - K[0, 1] * S[1]) / det
-        d1 = -(K[0, 0] * S[1] - K[1, 0] * S[0]) / det
+        # S <- K_M^-1 S; a singular K_M raises, as a division by its zero determinant would.
+        if solve_small(stiffness_into(rho0, ws), S, S) == 0.0:
+            raise ZeroDivisionError("division by zero")
+        d0, d1 = -S[0], -S[1]
         size = max(abs(d0), abs(d1))
         if size > 0.0 and math.isfinite(size):
             t = 1e-7 / size  # a 1e-7 rad probe along d: the sign of the directional derivative
