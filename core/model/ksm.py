@@ -303,26 +303,59 @@ def sweep(rho0s, p, psi_start, state0, l_q0, exact, out):
 @njit(cache=True)
 def _sweep(rho0s, p, psi_start, state0, l_q0, exact, out, ws, vecs):
     """``sweep`` on a workspace and four scratch vectors owned by the caller."""
+    carry = np.empty(N_CARRY)
+    status = sweep_start(p, psi_start, state0, l_q0, ws, vecs, carry)
+    if status != OK:
+        return 0, status, 0, rho0s[0]
+    return sweep_continue(rho0s, np.int64(0), p, exact, out, ws, vecs, carry)
+
+
+# What a sweep carries from one grid point to the next besides ``ws`` and the last
+# equilibrium (``vecs[2]``): the contact state, l_q [m], the last rho0 [m] and ``ready``.
+CARRY_STATE, CARRY_LQ, CARRY_RHO0, CARRY_READY = range(4)
+N_CARRY = 4
+
+
+@njit(cache=True)
+def sweep_start(p, psi_start, state0, l_q0, ws, vecs, carry):
+    """The start of ``sweep``: the equilibrium at the unloaded actuator length
+    rho(psi_start) [m], from which ``sweep_continue`` continues in rho0 to rho0s[0].
+    Fills ``ws``, ``vecs[2]`` (that equilibrium) and ``carry`` (see CARRY_*);
+    returns OK, or OUT_OF_WORKSPACE when psi_start is outside the workspace."""
     ws, p, vecs = borrowed(ws), borrowed(p), borrowed(vecs)
-    S, psi, prev, ev = vecs[0], vecs[1], vecs[2], vecs[3]
+    S, prev = vecs[0], vecs[2]
     prev[0], prev[1] = psi_start[0], psi_start[1]
-    state, l_q = state0, l_q0
-    fill_springs(p, state, ws)
-    if not fill_kinematics(prev[0], prev[1], p, l_q, ws):
-        return 0, OUT_OF_WORKSPACE, 0, rho0s[0]
-    # Start from the equilibrium at the unloaded actuator length rho(psi_start),
-    # then continue in rho0 to the first grid point.
+    fill_springs(p, state0, ws)
+    if not fill_kinematics(prev[0], prev[1], p, l_q0, ws):
+        return OUT_OF_WORKSPACE
     prev_rho0 = ws[W_RHO][0]
-    status, it, _ = newton(prev, prev_rho0, p, l_q, ws, S)
+    status, it, _ = newton(prev, prev_rho0, p, l_q0, ws, S)
     if status != OK:
         prev[0], prev[1] = psi_start[0], psi_start[1]
     # ``ready``: what ws holds at prev (see ``_predict``); after each successful
     # solve its kinematics and usually K_M, which spares the predictor a fill and a K_M.
     ready = _after(it) if status == OK else EMPTY
+    carry[CARRY_STATE], carry[CARRY_LQ] = state0, l_q0
+    carry[CARRY_RHO0], carry[CARRY_READY] = prev_rho0, ready
+    return OK
+
+
+@njit(cache=True)
+def sweep_continue(rho0s, k0, p, exact, out, ws, vecs, carry):
+    """The continuation loop of ``sweep`` along ``rho0s`` [m], grid points k0, k0 + 1, ...
+    of the whole sweep, from where ``sweep_start`` or the previous call left ``ws``,
+    ``vecs`` and ``carry``, which it leaves at the last point for the next call: a
+    sweep continued chunk by chunk computes the same rows as in one call.
+    Returns (rows written, status, grid index of the failing point or -1, its rho0)."""
+    ws, p, vecs = borrowed(ws), borrowed(p), borrowed(vecs)
+    S, psi, prev, ev = vecs[0], vecs[1], vecs[2], vecs[3]
+    state, l_q = int(carry[CARRY_STATE]), carry[CARRY_LQ]
+    prev_rho0, ready = carry[CARRY_RHO0], int(carry[CARRY_READY])
     row = 0
     max_rows = out.shape[0]
-    for k in range(rho0s.shape[0]):
-        r0 = rho0s[k]
+    for j in range(rho0s.shape[0]):
+        k = k0 + j
+        r0 = rho0s[j]
         if not exact and k > 0:
             new_state = contact_rule(prev[0], prev[1], p)
             if new_state != state:
@@ -390,4 +423,6 @@ def _sweep(rho0s, p, psi_start, state0, l_q0, exact, out, ws, vecs):
         row += 1
         prev[0], prev[1] = psi[0], psi[1]
         prev_rho0 = r0
+    carry[CARRY_STATE], carry[CARRY_LQ] = state, l_q
+    carry[CARRY_RHO0], carry[CARRY_READY] = prev_rho0, ready
     return row, OK, -1, 0.0

@@ -49,15 +49,42 @@ def sweep(rho0s, p, psi_start, state0, l_q0, out):
 @njit(cache=True)
 def _sweep(rho0s, p, psi_start, state0, l_q0, out, ws, vecs):
     """``sweep`` on a workspace and two scratch vectors owned by the caller."""
+    carry = np.empty(N_CARRY)
+    sweep_start(rho0s[0], p, psi_start, state0, l_q0, out, ws, vecs, carry)
+    rows, status, k = steps_continue(rho0s, p, out, np.int64(1), ws, vecs, carry)  # np.int64: see ksm.solve_from
+    return 1 + rows, status, k
+
+
+# What the QSM carries from one step to the next besides ``ws`` and psi (``vecs[1]``).
+CARRY_STATE, CARRY_LQ = range(2)
+N_CARRY = 2
+
+
+@njit(cache=True)
+def sweep_start(rho0_start, p, psi_start, state0, l_q0, out, ws, vecs, carry):
+    """The start of ``sweep``: psi (``vecs[1]``), the springs in ``ws`` and ``carry``
+    (CARRY_*) at the equilibrium ``psi_start`` at rho0_start [m], written as row 0 of ``out``."""
+    ws, p, vecs = borrowed(ws), borrowed(p), borrowed(vecs)
+    psi = vecs[1]
+    psi[0], psi[1] = psi_start[0], psi_start[1]
+    fill_springs(p, state0, ws)
+    _write_row(out, 0, rho0_start, psi, state0, l_q0, 0.0, 0.0, 0.0)
+    carry[CARRY_STATE], carry[CARRY_LQ] = state0, l_q0
+
+
+@njit(cache=True)
+def steps_continue(rho0s, p, out, row0, ws, vecs, carry):
+    """QSM steps from rho0s[0] [m], where ``sweep_start`` or the previous call left psi
+    (``vecs[1]``), ``ws`` and ``carry``, to each of rho0s[1:]; the row of rho0s[k] goes
+    to out[row0 + k - 1]. A sweep stepped chunk by chunk computes the same rows as in
+    one call. Returns (rows written, status, index in rho0s of the failing point or -1)."""
     ws, p, vecs = borrowed(ws), borrowed(p), borrowed(vecs)
     T, psi = vecs[0], vecs[1]
-    psi[0], psi[1] = psi_start[0], psi_start[1]
-    state, l_q = state0, l_q0
-    fill_springs(p, state, ws)
-    _write_row(out, 0, rho0s[0], psi, state, l_q, 0.0, 0.0, 0.0)
+    state, l_q = int(carry[CARRY_STATE]), carry[CARRY_LQ]
     for k in range(1, rho0s.shape[0]):
         status, state, l_q = paper_step(psi, rho0s[k - 1], rho0s[k] - rho0s[k - 1], p, state, l_q, ws, T)
         if status != OK:
-            return k, status, k
-        _write_row(out, k, rho0s[k], psi, state, l_q, 0.0, 0.0, 0.0)
-    return rho0s.shape[0], OK, -1
+            return k - 1, status, k
+        _write_row(out, row0 + k - 1, rho0s[k], psi, state, l_q, 0.0, 0.0, 0.0)
+    carry[CARRY_STATE], carry[CARRY_LQ] = state, l_q
+    return rho0s.shape[0] - 1, OK, -1
