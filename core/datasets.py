@@ -31,6 +31,7 @@ always holds every row, and the recording's metadata states k.
 """
 from __future__ import annotations
 
+import base64
 import json
 import math
 import re
@@ -256,17 +257,28 @@ def _spec(name: str):
     raise KeyError(f"column {name!r} is not documented in core.datasets")
 
 
-def arrow_table(columns: dict[str, np.ndarray], *, config_yaml: str, provenance: dict,
-                diagnostics: dict | None = None) -> pa.Table:
+def schema_metadata(config_yaml: str, provenance: dict, diagnostics: dict | None = None) -> dict:
+    """A table's schema metadata: the resolved config, the provenance and (if given) the
+    design diagnostics."""
+    meta = {CONFIG_KEY: config_yaml.encode(),
+            PROVENANCE_KEY: json.dumps(provenance, sort_keys=True).encode()}
+    if diagnostics is not None:
+        meta[DIAGNOSTICS_KEY] = json.dumps(diagnostics, sort_keys=True).encode()
+    return meta
+
+
+def arrow_table(columns: dict[str, np.ndarray], *, config_yaml: str = "", provenance: dict | None = None,
+                diagnostics: dict | None = None, metadata: dict | None = None) -> pa.Table:
     """An Arrow table of ``columns`` with units in the field metadata and the
-    resolved config, provenance and (if given) design diagnostics in the schema metadata."""
+    resolved config, provenance and (if given) design diagnostics in the schema
+    metadata (``schema_metadata``), or the schema metadata ``metadata``."""
     described = {name: (values, *_spec(name)) for name, values in columns.items()}
     return described_table(described, config_yaml=config_yaml, provenance=provenance,
-                           diagnostics=diagnostics)
+                           diagnostics=diagnostics, metadata=metadata)
 
 
-def described_table(columns: dict, *, config_yaml: str, provenance: dict,
-                    diagnostics: dict | None = None) -> pa.Table:
+def described_table(columns: dict, *, config_yaml: str = "", provenance: dict | None = None,
+                    diagnostics: dict | None = None, metadata: dict | None = None) -> pa.Table:
     """``arrow_table`` for columns that carry their own description:
     name -> (values, Arrow type, unit, description)."""
     fields, arrays = [], []
@@ -274,10 +286,7 @@ def described_table(columns: dict, *, config_yaml: str, provenance: dict,
         fields.append(pa.field(name, dtype, nullable=False,
                                metadata={b"unit": unit.encode(), b"description": description.encode()}))
         arrays.append(arrow_array(values, dtype))
-    meta = {CONFIG_KEY: config_yaml.encode(),
-            PROVENANCE_KEY: json.dumps(provenance, sort_keys=True).encode()}
-    if diagnostics is not None:
-        meta[DIAGNOSTICS_KEY] = json.dumps(diagnostics, sort_keys=True).encode()
+    meta = schema_metadata(config_yaml, provenance, diagnostics) if metadata is None else metadata
     return pa.Table.from_arrays(arrays, schema=pa.schema(fields, metadata=meta))
 
 
@@ -311,17 +320,28 @@ def write_parquet(path: str | Path, columns: dict[str, np.ndarray], *, config_ya
                                 provenance=provenance, diagnostics=diagnostics)
 
 
-def write_parquet_chunks(path: str | Path, chunks, *, config_yaml: str, provenance: dict,
+def write_parquet_chunks(path: str | Path, chunks, *, config_yaml: str, provenance,
                          diagnostics: dict | None = None) -> int:
     """``write_parquet`` of a table given as consecutive parts (dicts of the same columns),
-    one row group each, so that only one part is in memory at a time; returns the row count."""
-    return write_tables(path, (arrow_table(columns, config_yaml=config_yaml, provenance=provenance,
-                                           diagnostics=diagnostics) for columns in chunks))
+    one row group each, so that only one part is in memory at a time; returns the row count.
+    ``provenance``: a dict, or a function returning it once every part is written (what
+    is known only then, such as the wall time of a run computed part by part)."""
+    late = callable(provenance)
+
+    def metadata() -> dict:
+        return schema_metadata(config_yaml, provenance() if late else provenance, diagnostics)
+
+    # Known now, the metadata goes with the parts; known at the end, into the file then.
+    fixed = {} if late else metadata()
+    tables = (arrow_table(columns, metadata=fixed) for columns in chunks)
+    return write_tables(path, tables, metadata if late else None)
 
 
-def write_tables(path: str | Path, tables) -> int:
+def write_tables(path: str | Path, tables, final_metadata=None) -> int:
     """Write Arrow ``tables`` (the same schema, consecutive parts of one table) as one
     Parquet file at ``path``, a row group each, zstd; returns the row count.
+    ``final_metadata``: a function called once every table is written, returning the
+    file's schema metadata (in place of the tables' own).
 
     Each part is encoded and compressed in a thread while the next part is made (pyarrow
     releases the GIL there), so a long run's writing overlaps the computing of its
@@ -332,14 +352,20 @@ def write_tables(path: str | Path, tables) -> int:
             if writer is None:
                 # Plain encoding: a float column of distinct values would try a dictionary
                 # in every row group before falling back, which costs more than the write.
+                # The Arrow schema (the field units) is stored at the end with the metadata.
                 writer = pq.ParquetWriter(str(path), table.schema, compression="zstd",
-                                          use_dictionary=False)
+                                          use_dictionary=False, store_schema=final_metadata is None)
+                schema = table.schema
             if writing is not None:
                 writing.result()
             writing = _ThreadCall(writer.write_table, table)
             rows += table.num_rows
         if writing is not None:
             writing.result()
+        if writer is not None and final_metadata is not None:
+            meta = final_metadata()
+            arrow_schema = base64.b64encode(schema.with_metadata(meta).serialize().to_pybytes())
+            writer.add_key_value_metadata({**meta, b"ARROW:schema": arrow_schema})
     finally:
         if writing is not None:
             writing.wait()

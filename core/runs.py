@@ -107,6 +107,16 @@ class RunResult:
         from core.datasets import run_columns
         return run_columns(self.sweep, self.reference)
 
+    def column_chunks(self):
+        """The run's table in consecutive parts (``core.datasets.run_column_chunks``)."""
+        from core.datasets import run_column_chunks
+        return run_column_chunks(self.sweep, self.reference)
+
+    def frames(self):
+        """The rows its MCAP recording shows (``core.datasets.mcap_frames``)."""
+        from core.datasets import mcap_frames
+        return mcap_frames(self.sweep, self.reference)
+
     def discrepancy(self) -> dict[str, np.ndarray]:
         """QSM - KSM at every point: theta_p [rad], theta_q [rad], rho [m]."""
         if self.reference is None:
@@ -324,6 +334,87 @@ def run_qsm_variants(config: StudyConfig, mechanism: str, step: float,
     return runs
 
 
+class StreamedQSM:
+    """A run of the paper's QSM at ``step`` [m] with its exact-KSM reference, computed
+    part by part while its table is written (``column_chunks``): only one part of the
+    rows is held, whatever the run's length. Its files are those of ``run_qsm``'s run
+    to the bit but for the row groups; its wall times and iteration counts
+    (``timings``) are known once the table has been written, then ``frames`` too.
+    """
+
+    kind, model, variant, diagnostics = "qsm", f"qsm-{PAPER_VARIANT}", PAPER_VARIANT, None
+
+    def __init__(self, config: StudyConfig, mechanism: str, step: float, chunk_rows: int | None = None):
+        from core.datasets import CHUNK_ROWS, frame_rows
+
+        self.config, self.mechanism, self.step = config, mechanism, step
+        self.chunk_rows = chunk_rows or CHUNK_ROWS
+        self.grid = qsm_points(config, step)
+        self.p = config.mechanisms[mechanism].design.as_vector()
+        # The paper's QSM writes no event rows: the recorded rows follow from the length.
+        self._frame_index, self._stride = frame_rows(np.zeros(self.grid.size, dtype=bool))
+        self._frame_parts: list[tuple[np.ndarray, np.ndarray]] = []
+        self.wall_time = self.reference_wall_time = 0.0
+        self.reference_iterations = 0
+        self._done = False
+
+    name = property(lambda self: qsm_run_name(self.mechanism, self.step, self.variant))
+    rows = property(lambda self: self.grid.size)
+    iterations = property(lambda self: self.grid.size - 1)  # one explicit step per grid point
+
+    def column_chunks(self):
+        """``run_columns`` of consecutive parts of the run (``chunk_rows`` rows each),
+        computed as they are asked for; keeps the rows of the recorded frames."""
+        from core.datasets import lazy_sweep, run_columns
+        from core.model import ksm
+        from core.model.chunks import ksm_row_chunks, qsm_row_chunks
+
+        # The reference first, as ``run_qsm`` computes it: a failure of both is reported alike.
+        reference = self._timed_parts("ksm-exact reference",
+                                      ksm_row_chunks(self.p, self.grid, self.chunk_rows))
+        model = self._timed_parts(self.model, qsm_row_chunks(self.p, self.grid, self.chunk_rows))
+        start = 0
+        for (ref, ref_wall), (rows, wall) in zip(reference, model):
+            ref = _grid_rows(ref)
+            self.wall_time += wall
+            self.reference_wall_time += ref_wall
+            self.reference_iterations += int(ref[:, ksm.C_ITER].sum())
+            stop = start + len(rows)
+            kept = self._frame_index[(self._frame_index >= start) & (self._frame_index < stop)] - start
+            self._frame_parts.append((rows[kept], ref[kept]))
+            cols = run_columns(lazy_sweep("qsm", self.p, rows), lazy_sweep("ksm", self.p, ref))
+            cols["step_index"] += start
+            yield cols
+            start = stop
+        self._done = True
+
+    def _timed_parts(self, model: str, parts):
+        """(part, wall time [s]) of each part of ``parts``, failures as ``_model_call``'s."""
+        while True:
+            try:
+                yield _model_call(self.config, self.mechanism, model, next, parts)
+            except StopIteration:
+                return
+
+    def frames(self):
+        """The ``core.datasets.Frames`` of the run, once ``column_chunks`` has run."""
+        from core.datasets import Frames, lazy_sweep, run_columns
+
+        if not self._done:
+            raise RuntimeError(f"run {self.name}: its frames are known once its table is written")
+        rows = np.concatenate([r for r, _ in self._frame_parts])
+        ref = np.concatenate([r for _, r in self._frame_parts])
+        columns = run_columns(lazy_sweep("qsm", self.p, rows), lazy_sweep("ksm", self.p, ref))
+        columns["step_index"] = self._frame_index.astype(np.int64)
+        return Frames(columns, np.ascontiguousarray(rows), self._stride, self.rows)
+
+    def timings(self) -> dict:
+        """``RunResult.timings``: measured wall times [s] and iteration counts."""
+        return {"wall_s": self.wall_time, "iterations": self.iterations,
+                "reference_wall_s": self.reference_wall_time,
+                "reference_iterations": self.reference_iterations}
+
+
 def _grid_rows(rows: np.ndarray) -> np.ndarray:
     """Sweep rows (``ksm.C_*``) without the rows of located contact events."""
     from core.model import ksm
@@ -369,20 +460,27 @@ def run_sweep(config: StudyConfig, mechanisms=None, model: str = "ksm", steps=No
 
 
 def iter_sweep(config: StudyConfig, mechanisms=None, model: str = "ksm", steps=None,
-               exact: bool = True, progress: Progress | None = None, variant: str | None = None):
+               exact: bool = True, progress: Progress | None = None, variant: str | None = None,
+               stream: bool = False):
     """``run_sweep``'s runs one at a time (the input is checked before the first), so
     that a caller can write each and let it go: only one run is held at a time, not
-    all of them (the paper's config has four 10^5-point QSM runs)."""
+    all of them (the paper's config has four 10^5-point QSM runs). ``stream``: a run
+    of the paper's QSM is a ``StreamedQSM``, computed as it is written."""
     names, steps = plan_sweep(config, mechanisms, model, steps)
     variant = sweep_variant(config, model, variant)
-    return _runs_of_sweep(config, names, model, steps, exact, progress, variant)
+    return _runs_of_sweep(config, names, model, steps, exact, progress, variant, stream)
 
 
-def _runs_of_sweep(config, names, model, steps, exact, progress, variant):
+def _runs_of_sweep(config, names, model, steps, exact, progress, variant, stream):
     for name in names:
         warm_up(config.mechanisms[name].design.as_vector(), [variant] if variant else [], qsm=model == "qsm")
         for step in ([None] if model == "ksm" else steps):
-            run = run_ksm(config, name, exact=exact) if model == "ksm" else run_qsm(config, name, step, variant)
+            if model == "ksm":
+                run = run_ksm(config, name, exact=exact)
+            elif stream and variant == PAPER_VARIANT:
+                run = StreamedQSM(config, name, step)
+            else:
+                run = run_qsm(config, name, step, variant)
             tick(progress, run.name)
             yield run
             del run  # before the next run is computed: this frame would hold it meanwhile

@@ -98,30 +98,36 @@ def _entry(config: StudyConfig, study: str, fmt: str, run: RunResult | None, **e
     return {**base, **extra}
 
 
-def write_run(session, config: StudyConfig, run: RunResult, study: str,
-              machine: dict | None = None) -> None:
-    """Stage the Parquet table and MCAP recording of one run in ``session``."""
-    from core.datasets import mcap_frames, run_column_chunks, write_mcap, write_parquet_chunks
+def write_run(session, config: StudyConfig, run, study: str, machine: dict | None = None) -> None:
+    """Stage the Parquet table and MCAP recording of one run (a ``RunResult`` or a
+    ``core.runs.StreamedQSM``) in ``session``. The table is written first, part by
+    part; the provenance, with the run's measured times, is made once it is written."""
+    from core.datasets import write_mcap, write_parquet_chunks
 
     config_yaml = yaml.safe_dump(config.resolved, sort_keys=False)
     mech = config.mechanisms[run.mechanism]
-    run_info = {"kind": run.kind, "mechanism": run.mechanism, "model": run.model,
-                "step_m": run.step, "rows": run.rows}
-    if run.kind == "qsm":
-        run_info["variant"] = run.variant
-    prov = _provenance(config, study, {"run": run_info, "timings": run.timings(),
-                                       "machine": machine or machine_info()})
+    provenance = {}
+
+    def run_provenance() -> dict:
+        run_info = {"kind": run.kind, "mechanism": run.mechanism, "model": run.model,
+                    "step_m": run.step, "rows": run.rows}
+        if run.kind == "qsm":
+            run_info["variant"] = run.variant
+        provenance.update(_provenance(config, study, {"run": run_info, "timings": run.timings(),
+                                                      "machine": machine or machine_info()}))
+        return provenance
+
     diagnostics = run.diagnostics.as_dict() if run.diagnostics is not None else None
     t0 = time.perf_counter()
     name = f"{run.name}.parquet"
-    write_parquet_chunks(session.stage(name), run_column_chunks(run.sweep, run.reference),
-                         config_yaml=config_yaml, provenance=prov, diagnostics=diagnostics)
+    write_parquet_chunks(session.stage(name), run.column_chunks(), config_yaml=config_yaml,
+                         provenance=run_provenance, diagnostics=diagnostics)
     session.add(name, _entry(config, study, "parquet", run, write_s=time.perf_counter() - t0))
     t0 = time.perf_counter()
     name = f"{run.name}.mcap"
-    info = write_mcap(session.stage(name), mcap_frames(run.sweep, run.reference), mech.design.as_vector(),
+    info = write_mcap(session.stage(name), run.frames(), mech.design.as_vector(),
                       config_yaml=config_yaml, config_text=config.text,
-                      config_name=config.path.name, provenance=prov,
+                      config_name=config.path.name, provenance=provenance,
                       distal_length=mech.drawing.n, tool=f"finger {tool_version()}",
                       diagnostics=diagnostics)
     session.add(name, _entry(config, study, "mcap", run, frames=info["frames"],
@@ -140,7 +146,9 @@ def sweep_study(config: StudyConfig, out: str | os.PathLike, *, mechanisms=None,
     ``progress`` is called twice per run: once computed, once written.
     ``variant``: the QSM variant (default: the config's ``qsm.variant``).
     ``keep_runs`` False: each run is written as soon as it is computed and not
-    kept (the output's ``runs`` is then empty), which bounds the memory to one run.
+    kept (the output's ``runs`` is then empty), which bounds the memory to one run;
+    a run of the paper's QSM is then computed part by part as it is written
+    (``core.runs.StreamedQSM``), which bounds it to one part of a run.
     """
     from core.output import OutputSession
 
@@ -161,7 +169,8 @@ def sweep_study(config: StudyConfig, out: str | os.PathLike, *, mechanisms=None,
         else:
             compile_in_children([], groups=("ksm",))
         runs = []
-        for run in iter_sweep(config, mechanisms, model, steps, exact, progress, variant):
+        for run in iter_sweep(config, mechanisms, model, steps, exact, progress, variant,
+                              stream=not keep_runs):
             write_run(session, config, run, "sweep", machine)
             tick(progress, f"wrote {run.name}")
             if keep_runs:
