@@ -244,7 +244,7 @@ def warm_up(p: np.ndarray, variants=(), qsm: bool = True) -> float:
         return 0.0
     from core.model.api import ksm_sweep, qsm_sweep
     from core.model.api_variants import qsm_variant_sweep
-    from core.model.points import stiffness_terms_rows
+    from core.model.points import actuator_and_distal, stiffness_terms_rows
 
     t0 = time.perf_counter()
     grid = np.array([0.015, 0.0151, 0.0152])
@@ -254,6 +254,7 @@ def warm_up(p: np.ndarray, variants=(), qsm: bool = True) -> float:
         stiffness_terms_rows(ksm.rows, p)
         if qsm:
             qsm_sweep(p, grid)
+            actuator_and_distal(ksm.rows, p)
         for variant in variants:
             if variant != PAPER_VARIANT:
                 qsm_variant_sweep(p, grid, variant)
@@ -365,7 +366,7 @@ class StreamedQSM:
     def column_chunks(self):
         """``run_columns`` of consecutive parts of the run (``chunk_rows`` rows each),
         computed as they are asked for; keeps the rows of the recorded frames."""
-        from core.datasets import lazy_sweep, run_columns
+        from core.datasets import lazy_sweep, reference_sweep, run_columns
         from core.model import ksm
         from core.model.chunks import ksm_row_chunks, qsm_row_chunks
 
@@ -382,7 +383,7 @@ class StreamedQSM:
             stop = start + len(rows)
             kept = self._frame_index[(self._frame_index >= start) & (self._frame_index < stop)] - start
             self._frame_parts.append((rows[kept], ref[kept]))
-            cols = run_columns(lazy_sweep("qsm", self.p, rows), lazy_sweep("ksm", self.p, ref))
+            cols = run_columns(lazy_sweep("qsm", self.p, rows), reference_sweep(self.p, ref))
             cols["step_index"] += start
             yield cols
             start = stop
@@ -398,13 +399,13 @@ class StreamedQSM:
 
     def frames(self):
         """The ``core.datasets.Frames`` of the run, once ``column_chunks`` has run."""
-        from core.datasets import Frames, lazy_sweep, run_columns
+        from core.datasets import Frames, lazy_sweep, reference_sweep, run_columns
 
         if not self._done:
             raise RuntimeError(f"run {self.name}: its frames are known once its table is written")
         rows = np.concatenate([r for r, _ in self._frame_parts])
         ref = np.concatenate([r for _, r in self._frame_parts])
-        columns = run_columns(lazy_sweep("qsm", self.p, rows), lazy_sweep("ksm", self.p, ref))
+        columns = run_columns(lazy_sweep("qsm", self.p, rows), reference_sweep(self.p, ref))
         columns["step_index"] = self._frame_index.astype(np.int64)
         return Frames(columns, np.ascontiguousarray(rows), self._stride, self.rows)
 

@@ -59,6 +59,7 @@ def compile_ksm_kernels() -> None:
     p, grid = _design_and_grid()
     sweep = api.ksm_sweep(p, grid)  # ksm.sweep and points.evaluate
     points.stiffness_terms_rows(sweep.rows[:2], p)
+    points.actuator_and_distal(sweep.rows, p)
     polished_rows(sweep.rows, p, 1)
     distal_angles(sweep.rows, p)
     th_p, th_1 = float(sweep.rows[0, C_THP]), float(sweep.rows[0, C_TH1])
@@ -104,7 +105,8 @@ def group_kernels(group: str, variants: list[str]) -> list:
     if group == "ksm":
         from core.model import ksm, points
         from core.model.qsm_variants import distal_angles, polished_rows
-        return [ksm.sweep, points.evaluate, points.stiffness_terms_rows, polished_rows, distal_angles]
+        return [ksm.sweep, points.evaluate, points.stiffness_terms_rows, points.actuator_and_distal,
+                polished_rows, distal_angles]
     from core.model import qsm
     from core.model.qsm_variants import variant_sweep
     # Every variant but the paper's runs the one compiled variant_sweep.

@@ -81,6 +81,24 @@ def _evaluate(rows, p, out, ws, vecs):
         o[24], o[25] = T[0], T[1]
 
 
+#: The columns of ``actuator_and_distal``, a subset of DERIVED_COLUMNS.
+REFERENCE_DERIVED = ("rho", "theta_q")
+
+
+@njit(cache=True)
+def actuator_and_distal(rows, p):
+    """(n, 2) array of rho [m] (Eq. 14) and th_q [rad] of each row, as ``evaluate``
+    computes them (NaN outside the workspace): what a QSM's error against its KSM
+    reference needs, without the other derived columns."""
+    out = np.full((rows.shape[0], len(REFERENCE_DERIVED)), np.nan)
+    ws = new_workspace()
+    for r in range(rows.shape[0]):
+        if fill_kinematics(rows[r, C_THP], rows[r, C_TH1], p, rows[r, C_LQ], ws):
+            out[r, 0] = ws[W_RHO][0]
+            out[r, 1] = distal_angle(ws[W_LAM][0], p)
+    return out
+
+
 @njit(cache=True)
 def stiffness_terms_rows(rows, p):
     """(n, 5, 2, 2) array of K_psi, K_l, K_rho, K_Et, K_En [N*m/rad] for each row."""
