@@ -368,11 +368,10 @@ class StreamedQSM:
         computed as they are asked for; keeps the rows of the recorded frames."""
         from core.datasets import lazy_sweep, reference_sweep, run_columns
         from core.model import ksm
-        from core.model.chunks import ksm_row_chunks, qsm_row_chunks
+        from core.model.chunks import qsm_row_chunks
 
         # The reference first, as ``run_qsm`` computes it: a failure of both is reported alike.
-        reference = self._timed_parts("ksm-exact reference",
-                                      ksm_row_chunks(self.p, self.grid, self.chunk_rows))
+        reference = self._reference_parts()
         model = self._timed_parts(self.model, qsm_row_chunks(self.p, self.grid, self.chunk_rows))
         start = 0
         for (ref, ref_wall), (rows, wall) in zip(reference, model):
@@ -388,6 +387,45 @@ class StreamedQSM:
             yield cols
             start = stop
         self._done = True
+
+    def _reference_parts(self):
+        """(part, wall time [s]) of the exact-KSM reference's parts, computed in a forked
+        child while this process computes the QSM's, when the machine gives the command
+        two CPUs (``core.processes.fork_workers``). The child runs the same compiled
+        kernels on the same inputs: the same rows. From a part the child could not
+        compute on, the reference is computed here, from the start (the parts already
+        received skipped), so that its failure is raised as here."""
+        from core.model.chunks import ksm_row_chunks
+        from core.processes import fork_context, fork_workers
+
+        def parts():
+            return ksm_row_chunks(self.p, self.grid, self.chunk_rows)
+
+        if fork_workers() < 2:
+            yield from self._timed_parts("ksm-exact reference", parts())
+            return
+        receive, send = fork_context().Pipe(duplex=False)
+        child = fork_context().Process(target=_send_timed_parts, args=(parts, send), daemon=True)
+        child.start()
+        send.close()
+        received = 0
+        try:
+            while (message := _received(receive)) is not None:
+                if message == "failed":
+                    # The same computation here raises the child's error, named as ``_model_call`` names it.
+                    computed = self._timed_parts("ksm-exact reference", parts())
+                    for _ in range(received):
+                        next(computed)
+                    yield from computed
+                    return
+                received += 1
+                yield message
+            child.join()
+        finally:
+            receive.close()
+            if child.is_alive():
+                child.terminate()  # this process failed or was interrupted: the child goes too
+            child.join()
 
     def _timed_parts(self, model: str, parts):
         """(part, wall time [s]) of each part of ``parts``, failures as ``_model_call``'s."""
@@ -414,6 +452,37 @@ class StreamedQSM:
         return {"wall_s": self.wall_time, "iterations": self.iterations,
                 "reference_wall_s": self.reference_wall_time,
                 "reference_iterations": self.reference_iterations}
+
+
+def _received(connection):
+    """The next message of a child's ``_send_timed_parts``; "failed" if the child ended
+    without a word (killed)."""
+    try:
+        return connection.recv()
+    except EOFError:
+        return "failed"
+
+
+def _send_timed_parts(parts, connection) -> None:
+    """In a forked child: send (part, wall time [s]) of each of ``parts()``, then None,
+    or "failed" at the first part that raises (the parent computes it again)."""
+    from core.processes import quiet_child
+
+    quiet_child()
+    computed = parts()
+    try:
+        while True:
+            t0 = time.perf_counter()
+            try:
+                part = next(computed)
+            except StopIteration:
+                break
+            connection.send((part, time.perf_counter() - t0))
+        connection.send(None)
+    except Exception:  # noqa: BLE001 - any failure is raised again by the parent
+        connection.send("failed")
+    finally:
+        connection.close()
 
 
 def _grid_rows(rows: np.ndarray) -> np.ndarray:

@@ -138,3 +138,23 @@ def test_a_streamed_run_writes_the_files_of_the_run_computed_whole(paper, tmp_pa
     entries = {e["format"]: e for e in streamed.entries}
     assert entries["parquet"]["rows"] == 1001
     assert entries["parquet"]["timings"] == prov_b["timings"]
+
+
+def test_a_reference_failing_in_the_child_is_reported_as_in_this_process(paper, monkeypatch):
+    """The design whose path leaves the workspace near 27.69 mm, streamed: the error
+    from the reference computed in a forked child is the one computed here."""
+    from core import processes, runs
+    from core.config import ConfigError
+    from core.model.design import paper_design
+
+    bad = paper_design("a").replace(x_qc=0.020, y_qc=0.036).as_vector()
+    messages = []
+    for workers in (2, 1):
+        monkeypatch.setattr(processes, "fork_workers", lambda most=2, n=workers: n)
+        run = runs.StreamedQSM(paper, "a", 20e-6, chunk_rows=64)
+        run.p = bad
+        with pytest.raises(ConfigError) as failed:
+            list(run.column_chunks())
+        messages.append(str(failed.value))
+    assert messages[0] == messages[1]
+    assert "ksm-exact reference" in messages[0] and "27.6" in messages[0]
