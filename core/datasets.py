@@ -481,6 +481,14 @@ def frame_rows(is_event: np.ndarray, max_frames: int = MAX_FRAMES) -> tuple[np.n
     return np.flatnonzero(keep), stride
 
 
+def frame_rows_without_events(rows: int, max_frames: int = MAX_FRAMES) -> tuple[np.ndarray, int]:
+    """``frame_rows`` of a run of ``rows`` rows none of which is an event, computed
+    without an array of the run's length."""
+    stride = max(1, math.ceil((rows - 1) / max_frames))
+    index = np.arange(0, rows, stride)
+    return (index if index[-1] == rows - 1 else np.append(index, rows - 1)), stride
+
+
 def _json_type(dtype: pa.DataType) -> Any:
     if pa.types.is_boolean(dtype):
         return "boolean"

@@ -346,14 +346,16 @@ class StreamedQSM:
     kind, model, variant, diagnostics = "qsm", f"qsm-{PAPER_VARIANT}", PAPER_VARIANT, None
 
     def __init__(self, config: StudyConfig, mechanism: str, step: float, chunk_rows: int | None = None):
-        from core.datasets import CHUNK_ROWS, frame_rows
+        from core.datasets import CHUNK_ROWS, frame_rows_without_events
+        from core.model.grid import QSMGrid
 
         self.config, self.mechanism, self.step = config, mechanism, step
         self.chunk_rows = chunk_rows or CHUNK_ROWS
-        self.grid = qsm_points(config, step)
+        qsm_points(config, step)  # the step checked (the array of points is not kept)
+        self.grid = QSMGrid(config.sweep.rho0_start, config.sweep.rho0_stop, step)
         self.p = config.mechanisms[mechanism].design.as_vector()
         # The paper's QSM writes no event rows: the recorded rows follow from the length.
-        self._frame_index, self._stride = frame_rows(np.zeros(self.grid.size, dtype=bool))
+        self._frame_index, self._stride = frame_rows_without_events(self.grid.size)
         self._frame_parts: list[tuple[np.ndarray, np.ndarray]] = []
         self.wall_time = self.reference_wall_time = 0.0
         self.reference_iterations = 0

@@ -158,3 +158,29 @@ def test_a_reference_failing_in_the_child_is_reported_as_in_this_process(paper, 
         messages.append(str(failed.value))
     assert messages[0] == messages[1]
     assert "ksm-exact reference" in messages[0] and "27.6" in messages[0]
+
+
+def test_a_grid_made_part_by_part_has_the_points_of_the_array():
+    """``QSMGrid`` slices and points are ``qsm_grid``'s floats, to the bit; the chunked
+    sweeps take it for the array."""
+    from core.model.grid import QSMGrid, qsm_grid
+
+    whole, lazy = qsm_grid(0.015, 0.035, 0.02e-6), QSMGrid(0.015, 0.035, 0.02e-6)
+    assert len(lazy) == whole.size == 1_000_001
+    for a, b in ((0, 7), (16_383, 32_768), (999_990, 1_000_001)):
+        assert _bits(lazy[a:b]) == _bits(whole[a:b])
+    assert [lazy[k] for k in (0, 123_457, -1)] == [whole[k] for k in (0, 123_457, -1)]
+    from core.model.design import paper_design
+    p = paper_design("a").as_vector()
+    small, small_lazy = qsm_grid(0.015, 0.035, 20e-6), QSMGrid(0.015, 0.035, 20e-6)
+    for chunks in (ksm_row_chunks, qsm_row_chunks):
+        assert _bits(np.concatenate(list(chunks(p, small_lazy, 64)))) == \
+            _bits(np.concatenate(list(chunks(p, small, 64))))
+
+
+@pytest.mark.parametrize("rows", [2, 10_001, 10_002, 20_001, 1_000_001, 1_234_567])
+def test_the_frames_of_a_run_without_events_follow_from_its_length(rows):
+    index, stride = datasets.frame_rows_without_events(rows)
+    expected, expected_stride = datasets.frame_rows(np.zeros(rows, dtype=bool))
+    assert stride == expected_stride and index.dtype == expected.dtype
+    assert np.array_equal(index, expected)

@@ -16,3 +16,24 @@ def qsm_grid(rho0_start: float, rho0_stop: float, step: float) -> np.ndarray:
     if n < 1:
         raise ValueError(f"QSM step {step} m does not fit in [{rho0_start}, {rho0_stop}] m")
     return rho0_start + step * np.arange(n + 1)
+
+
+class QSMGrid:
+    """``qsm_grid`` without the array: its points made on request, ``grid[k]`` or
+    ``grid[a:b]``, the same floats as the array's (each point is rho0_start + step * k)."""
+
+    def __init__(self, rho0_start: float, rho0_stop: float, step: float):
+        self.rho0_start, self.step = rho0_start, step
+        self.size = qsm_steps(rho0_start, rho0_stop, step) + 1
+        if self.size < 2:
+            raise ValueError(f"QSM step {step} m does not fit in [{rho0_start}, {rho0_stop}] m")
+
+    def __len__(self) -> int:
+        return self.size
+
+    def __getitem__(self, which):
+        if isinstance(which, slice):
+            start, stop, stride = which.indices(self.size)
+            return self.rho0_start + self.step * np.arange(start, stop, stride)
+        k = range(self.size)[which]  # an index from the end counts back, as an array's
+        return np.float64(self.rho0_start + self.step * float(k))
