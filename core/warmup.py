@@ -46,7 +46,8 @@ def _design_and_grid():
 def compile_ksm_kernels() -> None:
     """Run, once, each kernel the KSM studies and the report's checks call (fills the cache):
     the exact KSM sweep with its derived columns, the stiffness terms the datasets
-    record, the variant study's polish and th_q helpers, and the small geometry
+    record, the rho and th_q of a streamed QSM run's reference, the variant study's
+    polish and th_q helpers, and the small geometry
     functions the studies and tables call from Python.
 
     Called with the same argument types as by the report, so the cached signatures
