@@ -99,11 +99,13 @@ def _qsm_rows(variants=(), kernels=None):
 
 
 def compile_stiffness_terms(variants=()) -> None:
-    """Run, once, the stiffness terms the datasets record (fills the cache)."""
+    """Run, once, the stiffness terms the datasets record and the rho and th_q of a
+    streamed QSM run's reference (fills the cache)."""
     from core.model import points
 
     rows, p = _qsm_rows()
     points.stiffness_terms_rows(rows[:2], p)
+    points.actuator_and_distal(rows, p)
 
 
 def compile_qsm_sweeps(variants) -> None:
@@ -206,7 +208,7 @@ def task_kernels(task: str, variants: list[str]) -> list:
     if task == "ksm_sweep":
         return [ksm.sweep, points.evaluate]
     if task == "stiffness_terms":
-        return [points.stiffness_terms_rows]
+        return [points.stiffness_terms_rows, points.actuator_and_distal]
     if task == "polish":
         return [polished_rows, distal_angles]
     if task.startswith("linkage"):
