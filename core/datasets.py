@@ -883,30 +883,33 @@ def write_mcap(path: str | Path, frames: Frames, p: np.ndarray, *, config_yaml: 
             "topics": [TOPIC_STATE, TOPIC_STIFFNESS, TOPIC_SCENE]}
     with open(path, "wb") as f:
         writer = BatchWriter(f)
-        writer.start(profile="", library=tool)
-        channels = {}
-        for topic, name, schema in ((TOPIC_STATE, "finger.State", state_schema(list(columns))),
-                                    (TOPIC_STIFFNESS, "finger.Stiffness", stiffness_schema()),
-                                    (TOPIC_SCENE, "foxglove.SceneUpdate", scene_update_schema())):
-            sid = writer.register_schema(name=name, encoding="jsonschema",
-                                         data=json.dumps(schema, sort_keys=True).encode())
-            channels[topic] = writer.register_channel(
-                topic=topic, message_encoding="json", schema_id=sid,
-                metadata={"stride": str(frames.stride), "log_period_ns": str(period)})
-        # Frames go out in blocks, all three topics per block: the messages of a few blocks
-        # are alive at a time, so memory is bounded by the blocks, not the run.
-        job = _MessageJob(columns, terms, p, period, distal_length)
-        for block, messages in job.blocks(workers):
-            for topic, data in messages.items():
-                writer.add_messages(channels[topic], index[block] * period, index[block], data)
-        record = {"config": config_yaml, "provenance": json.dumps(provenance, sort_keys=True),
-                  "recording": json.dumps(info, sort_keys=True)}
-        if diagnostics is not None:
-            record["diagnostics"] = json.dumps(diagnostics, sort_keys=True)
-        writer.add_metadata("finger", record)
-        writer.add_attachment(create_time=0, log_time=0, name=config_name,
-                              media_type="application/yaml", data=config_text.encode())
-        writer.finish()
+        try:
+            writer.start(profile="", library=tool)
+            channels = {}
+            for topic, name, schema in ((TOPIC_STATE, "finger.State", state_schema(list(columns))),
+                                        (TOPIC_STIFFNESS, "finger.Stiffness", stiffness_schema()),
+                                        (TOPIC_SCENE, "foxglove.SceneUpdate", scene_update_schema())):
+                sid = writer.register_schema(name=name, encoding="jsonschema",
+                                             data=json.dumps(schema, sort_keys=True).encode())
+                channels[topic] = writer.register_channel(
+                    topic=topic, message_encoding="json", schema_id=sid,
+                    metadata={"stride": str(frames.stride), "log_period_ns": str(period)})
+            # Frames go out in blocks, all three topics per block: the messages of a few blocks
+            # are alive at a time, so memory is bounded by the blocks, not the run.
+            job = _MessageJob(columns, terms, p, period, distal_length)
+            for block, messages in job.blocks(workers):
+                for topic, data in messages.items():
+                    writer.add_messages(channels[topic], index[block] * period, index[block], data)
+            record = {"config": config_yaml, "provenance": json.dumps(provenance, sort_keys=True),
+                      "recording": json.dumps(info, sort_keys=True)}
+            if diagnostics is not None:
+                record["diagnostics"] = json.dumps(diagnostics, sort_keys=True)
+            writer.add_metadata("finger", record)
+            writer.add_attachment(create_time=0, log_time=0, name=config_name,
+                                  media_type="application/yaml", data=config_text.encode())
+            writer.finish()
+        finally:
+            writer.close()  # its compression thread, also when a block fails
     return info
 
 

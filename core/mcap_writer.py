@@ -51,6 +51,11 @@ class _Chunk:
         self.size += len(data)
 
 
+def _compressed(data: bytes) -> tuple[bytes, int]:
+    """A chunk's zstd compression and its CRC-32 (both let go of the GIL)."""
+    return zstandard.compress(data), zlib.crc32(data)
+
+
 class BatchWriter:
     """Write an MCAP file to ``stream`` (binary, positioned at its start): ``start``, then
     ``register_schema`` / ``register_channel``, ``add_messages`` batches, ``add_metadata``,
@@ -60,6 +65,8 @@ class BatchWriter:
         self._stream, self._chunk_size = stream, chunk_size
         self._offset = 0
         self._chunk = _Chunk()
+        self._closed = None  # (chunk, its bytes, their compression): closed, not yet written
+        self._compressor = None  # the thread compressing closed chunks
         self._schemas: list[Schema] = []
         self._channels: list[Channel] = []
         self._chunk_indexes: list[ChunkIndex] = []
@@ -100,6 +107,7 @@ class BatchWriter:
         return channel.id
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        self._write_closed_chunk()
         record = self._record(Metadata(name=name, metadata=data))
         self._metadata_indexes.append(MetadataIndex(offset=self._offset, length=len(record), name=name))
         self._stats.metadata_count += 1
@@ -107,6 +115,7 @@ class BatchWriter:
 
     def add_attachment(self, create_time: int, log_time: int, name: str, media_type: str,
                        data: bytes) -> None:
+        self._write_closed_chunk()
         record = self._record(Attachment(create_time=create_time, log_time=log_time, name=name,
                                          media_type=media_type, data=data))
         self._attachment_indexes.append(AttachmentIndex(
@@ -161,17 +170,33 @@ class BatchWriter:
         chunk.size = int(offsets[-1]) + len(records[-1])
 
     def _close_chunk(self) -> None:
+        """Close the chunk being filled: its compression starts in a thread (zstd lets go
+        of the GIL), and its records are written when the next chunk closes or another
+        record follows, so that compressing one chunk overlaps filling the next."""
         chunk = self._chunk
         if chunk.messages == 0:
             return
         self._chunk = _Chunk()
         self._stats.chunk_count += 1
         data = b"".join(chunk.parts)
-        compressed = zstandard.compress(data)
+        self._write_closed_chunk()
+        if self._compressor is None:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._compressor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mcap-zstd")
+        self._closed = (chunk, data, self._compressor.submit(_compressed, data))
+
+    def _write_closed_chunk(self) -> None:
+        """Write the chunk record and message indexes of the chunk last closed, if any."""
+        if self._closed is None:
+            return
+        chunk, data, compressing = self._closed
+        self._closed = None
+        compressed, crc = compressing.result()
         record = self._record(Chunk(compression="zstd", data=compressed,
                                     message_start_time=chunk.start_time,
                                     message_end_time=chunk.end_time,
-                                    uncompressed_crc=zlib.crc32(data), uncompressed_size=len(data)))
+                                    uncompressed_crc=crc, uncompressed_size=len(data)))
         index = ChunkIndex(message_start_time=chunk.start_time, message_end_time=chunk.end_time,
                            chunk_start_offset=self._offset, chunk_length=len(record),
                            message_index_offsets={}, message_index_length=0, compression="zstd",
@@ -188,10 +213,18 @@ class BatchWriter:
         self._write(b"".join(indexes))
         self._chunk_indexes.append(index)
 
+    def close(self) -> None:
+        """Stop the compression thread (``finish`` does; call it when the file is abandoned)."""
+        if self._compressor is not None:
+            self._compressor.shutdown(wait=True)
+            self._compressor = None
+
     # -- the summary ----------------------------------------------------------------
     def finish(self) -> None:
         """Close the last chunk and write the summary and footer (the stream stays open)."""
         self._close_chunk()
+        self._write_closed_chunk()
+        self.close()
         self._write(self._record(DataEnd(0)))
         summary_start = self._offset
         summary = RecordBuilder()
