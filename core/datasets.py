@@ -226,16 +226,18 @@ def lazy_sweep(kind: str, p: np.ndarray, rows: np.ndarray):
     return Sweep(kind, p, rows, RowColumns(rows, p))
 
 
-def reference_sweep(p: np.ndarray, rows: np.ndarray):
+def reference_sweep(p: np.ndarray, rows: np.ndarray, derived: np.ndarray | None = None):
     """A KSM reference (``core.model.api.Sweep`` of ``rows``) with only the columns
     ``run_columns`` reads of one: the row columns, rho and theta_q
-    (``core.model.points.actuator_and_distal``, the values ``evaluate`` gives)."""
+    (``core.model.points.actuator_and_distal``, the values ``evaluate`` gives; ``derived``
+    when they are computed already)."""
     from core.model.api import ROW_COLUMNS, Sweep
     from core.model.points import REFERENCE_DERIVED, actuator_and_distal
 
     rows = np.ascontiguousarray(rows)
     columns = {name: rows[:, i] for i, name in enumerate(ROW_COLUMNS)}
-    derived = actuator_and_distal(rows, p)
+    if derived is None:
+        derived = actuator_and_distal(rows, p)
     columns.update({name: derived[:, i] for i, name in enumerate(REFERENCE_DERIVED)})
     return Sweep("ksm", p, rows, columns)
 

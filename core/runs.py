@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
-from functools import cached_property
+from functools import cached_property, partial
 
 import numpy as np
 
@@ -407,38 +407,43 @@ class StreamedQSM:
         reference = self._reference_parts()
         model = self._timed_parts(self.model, qsm_row_chunks(self.p, self.grid, self.chunk_rows))
         start = 0
-        for (ref, ref_wall), (rows, wall) in zip(reference, model):
-            ref = _grid_rows(ref)
+        for ((ref, derived), ref_wall), (rows, wall) in zip(reference, model):
             self.wall_time += wall
             self.reference_wall_time += ref_wall
             self.reference_iterations += int(ref[:, ksm.C_ITER].sum())
             stop = start + len(rows)
             kept = self._frame_index[(self._frame_index >= start) & (self._frame_index < stop)] - start
-            self._frame_parts.append((rows[kept], ref[kept]))
-            cols = run_columns(lazy_sweep("qsm", self.p, rows), reference_sweep(self.p, ref))
+            self._frame_parts.append((rows[kept], ref[kept], derived[kept]))
+            cols = run_columns(lazy_sweep("qsm", self.p, rows), reference_sweep(self.p, ref, derived))
             cols["step_index"] += start
             yield cols
             start = stop
         self._done = True
 
     def _reference_parts(self):
-        """(part, wall time [s]) of the exact-KSM reference's parts, computed in a forked
-        child while this process computes the QSM's, when the machine gives the command
-        two CPUs (``core.processes.fork_workers``). The child runs the same compiled
-        kernels on the same inputs: the same rows. From a part the child could not
-        compute on, the reference is computed here, from the start (the parts already
-        received skipped), so that its failure is raised as here."""
+        """((grid rows, their rho and th_q), wall time [s]) of the exact-KSM reference's
+        parts (``_reference_part``), computed in a forked child while this process
+        computes the QSM's, when the machine gives the command two CPUs
+        (``core.processes.fork_workers``). The child runs the same compiled kernels on
+        the same inputs: the same rows. From a part the child could not compute on, the
+        reference is computed here, from the start (the parts already received
+        skipped), so that its failure is raised as here. The wall time is the KSM's."""
         from core.model.chunks import ksm_row_chunks
         from core.processes import fork_context, fork_workers
 
         def parts():
             return ksm_row_chunks(self.p, self.grid, self.chunk_rows)
 
+        def here():
+            for part, wall in self._timed_parts("ksm-exact reference", parts()):
+                yield _reference_part(self.p, part), wall
+
         if fork_workers() < 2:
-            yield from self._timed_parts("ksm-exact reference", parts())
+            yield from here()
             return
         receive, send = fork_context().Pipe(duplex=False)
-        child = fork_context().Process(target=_send_timed_parts, args=(parts, send), daemon=True)
+        child = fork_context().Process(target=_send_timed_parts, daemon=True,
+                                       args=(parts, send, partial(_reference_part, self.p)))
         child.start()
         send.close()
         received = 0
@@ -446,7 +451,7 @@ class StreamedQSM:
             while (message := _received(receive)) is not None:
                 if message == "failed":
                     # The same computation here raises the child's error, named as ``_model_call`` names it.
-                    computed = self._timed_parts("ksm-exact reference", parts())
+                    computed = here()
                     for _ in range(received):
                         next(computed)
                     yield from computed
@@ -474,9 +479,8 @@ class StreamedQSM:
 
         if not self._done:
             raise RuntimeError(f"run {self.name}: its frames are known once its table is written")
-        rows = np.concatenate([r for r, _ in self._frame_parts])
-        ref = np.concatenate([r for _, r in self._frame_parts])
-        columns = run_columns(lazy_sweep("qsm", self.p, rows), reference_sweep(self.p, ref))
+        rows, ref, derived = (np.concatenate(parts) for parts in zip(*self._frame_parts))
+        columns = run_columns(lazy_sweep("qsm", self.p, rows), reference_sweep(self.p, ref, derived))
         columns["step_index"] = self._frame_index.astype(np.int64)
         return Frames(columns, np.ascontiguousarray(rows), self._stride, self.rows)
 
@@ -496,9 +500,19 @@ def _received(connection):
         return "failed"
 
 
-def _send_timed_parts(parts, connection) -> None:
-    """In a forked child: send (part, wall time [s]) of each of ``parts()``, then None,
-    or "failed" at the first part that raises (the parent computes it again)."""
+def _reference_part(p: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A part of a streamed run's exact-KSM reference as its table uses it: its grid rows
+    and their rho and th_q (``core.model.points.actuator_and_distal``)."""
+    from core.model.points import actuator_and_distal
+
+    rows = np.ascontiguousarray(_grid_rows(rows))
+    return rows, actuator_and_distal(rows, p)
+
+
+def _send_timed_parts(parts, connection, finish) -> None:
+    """In a forked child: send (``finish(part)``, wall time [s] of the part) for each of
+    ``parts()``, then None, or "failed" at the first part that raises (the parent
+    computes it again)."""
     from core.processes import quiet_child
 
     quiet_child()
@@ -510,7 +524,8 @@ def _send_timed_parts(parts, connection) -> None:
                 part = next(computed)
             except StopIteration:
                 break
-            connection.send((part, time.perf_counter() - t0))
+            wall = time.perf_counter() - t0
+            connection.send((finish(part), wall))
         connection.send(None)
     except Exception:  # noqa: BLE001 - any failure is raised again by the parent
         connection.send("failed")
