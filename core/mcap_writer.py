@@ -27,8 +27,10 @@ from mcap.records import (
     Attachment, AttachmentIndex, Channel, Chunk, ChunkIndex, DataEnd, Footer, Header,
     Metadata, MetadataIndex, Schema, Statistics, SummaryOffset,
 )
-from mcap.writer import MCAP0_MAGIC
 
+#: The magic bytes that open and close an MCAP file (the specification's; the same as
+#: ``mcap.writer.MCAP0_MAGIC``, whose module imports ``importlib.metadata``: about 25 ms).
+MCAP0_MAGIC = b"\x89MCAP0\r\n"
 #: Largest uncompressed chunk before it is closed [bytes] (``mcap.writer.Writer``'s default).
 CHUNK_SIZE = 1024 * 1024
 _MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, log, publish time

@@ -60,8 +60,8 @@ def _version_of(package: str) -> str:
     module = sys.modules.get(package)
     if module is not None:
         return module.__version__
-    from importlib.metadata import version
-    return version(package)
+    from core import installed_version
+    return installed_version(package)
 
 
 @dataclass

@@ -390,11 +390,10 @@ def compile_linkage_kernels() -> None:
 
 def _stamp(folder: Path, group: str) -> Path:
     """The file saying ``group`` was compiled into ``folder`` by these sources and this numba."""
-    from importlib.metadata import version
-
+    from core import installed_version
     from core.numba_cache import sources_digest
 
-    return folder / f"finger-{group}-{sources_digest()}-numba{version('numba')}.compiled"
+    return folder / f"finger-{group}-{sources_digest()}-numba{installed_version('numba')}.compiled"
 
 
 def _cache_folder() -> Path | None:

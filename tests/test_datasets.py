@@ -399,3 +399,15 @@ def test_a_sweep_that_does_not_keep_its_runs_writes_the_same_tables(paper, writt
     kept = runs.run_sweep(paper, ["b"], "qsm", [2e-5])[0]
     np.testing.assert_array_equal(pq.read_table(tmp_path / "qsm_b_20um.parquet")["theta_p"].to_numpy(),
                                   kept.sweep["theta_p"])
+
+
+def test_installed_versions_are_the_metadata_versions():
+    """``core.installed_version`` reads a distribution's version from its dist-info
+    folder's name; it must be what importlib.metadata reads from the metadata file."""
+    import importlib.metadata
+
+    import core
+
+    for distribution in ("finger", "numba", "numpy", "pyarrow", "PyYAML", "mcap", "click"):
+        assert core.installed_version(distribution) == importlib.metadata.version(distribution)
+    assert core.installed_version("no-such-distribution-here") is None
