@@ -30,7 +30,7 @@ import numpy as np
 from core.config import ConfigError, StudyConfig
 from core.model.errors import ModelError, WorkspaceExit
 from core.study_plan import (
-    PAPER_VARIANT, Progress, canonical_variants, kept_variants,
+    PAPER_VARIANT, Progress, canonical_variants, check_qsm_step, kept_variants,
     plan_error_study, plan_sweep, qsm_points, qsm_run_name, sweep_key, sweep_variant, tick,
     variant_timing_repeats,
 )
@@ -382,7 +382,7 @@ class StreamedQSM:
 
         self.config, self.mechanism, self.step = config, mechanism, step
         self.chunk_rows = chunk_rows or CHUNK_ROWS
-        qsm_points(config, step)  # the step checked (the array of points is not kept)
+        check_qsm_step(config, step)
         self.grid = QSMGrid(config.sweep.rho0_start, config.sweep.rho0_stop, step)
         self.p = config.mechanisms[mechanism].design.as_vector()
         # The paper's QSM writes no event rows: the recorded rows follow from the length.

@@ -209,16 +209,21 @@ def validate(config: StudyConfig, mechanisms) -> None:
             raise problems[0]
 
 
-def qsm_points(config: StudyConfig, step: float) -> np.ndarray:
-    """The QSM grid [m] of a step over the config's sweep; StudyInputError if unusable
-    (from 2 to ``MAX_POINTS`` points)."""
-    from core.model.grid import qsm_grid
-
+def check_qsm_step(config: StudyConfig, step: float) -> None:
+    """StudyInputError if a QSM step [m] is unusable over the config's sweep (its grid
+    must have from 2 to ``MAX_POINTS`` points)."""
     if not (step > 0 and math.isfinite(step)):
         raise StudyInputError(f"QSM step {step!r} m: must be a positive length")
     problem = step_problem(step, config.sweep)
     if problem:
         raise StudyInputError(f"QSM step {step_label(step)} {problem} of {config.path}")
+
+
+def qsm_points(config: StudyConfig, step: float) -> np.ndarray:
+    """The QSM grid [m] of a step over the config's sweep (``check_qsm_step`` first)."""
+    from core.model.grid import qsm_grid
+
+    check_qsm_step(config, step)
     return qsm_grid(config.sweep.rho0_start, config.sweep.rho0_stop, step)
 
 
