@@ -37,3 +37,19 @@ def quiet_child() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     if hasattr(signal, "SIGHUP"):
         signal.signal(signal.SIGHUP, signal.SIG_DFL)
+
+
+def joined(child, failure: str) -> None:
+    """Wait for a forked ``multiprocessing`` child; if it failed, RuntimeError saying
+    ``failure`` (what failed, "... failed in its process"), its exit code, and that its
+    traceback (printed by the child on stderr) is above."""
+    child.join()
+    if child.exitcode != 0:
+        raise RuntimeError(f"{failure} (exit code {child.exitcode}; its traceback is above)")
+
+
+def stopped(child) -> None:
+    """End a forked child that is still running (this process failed or was interrupted)."""
+    if child is not None and child.is_alive():
+        child.terminate()
+        child.join()

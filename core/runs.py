@@ -429,7 +429,7 @@ class StreamedQSM:
         reference is computed here, from the start (the parts already received
         skipped), so that its failure is raised as here. The wall time is the KSM's."""
         from core.model.chunks import ksm_row_chunks
-        from core.processes import fork_context, fork_workers
+        from core.processes import fork_context, fork_workers, stopped
 
         def parts():
             return ksm_row_chunks(self.p, self.grid, self.chunk_rows)
@@ -461,8 +461,7 @@ class StreamedQSM:
             child.join()
         finally:
             receive.close()
-            if child.is_alive():
-                child.terminate()  # this process failed or was interrupted: the child goes too
+            stopped(child)  # if this process failed or was interrupted: the child goes too
             child.join()
 
     def _timed_parts(self, model: str, parts):

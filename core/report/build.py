@@ -174,15 +174,13 @@ class KsmFigures:
         self.child.start()
 
     def _draw(self, ksm_files) -> None:
-        import pandas as pd
-
         from core.processes import quiet_child
+        from core.report.data import read_ksm
 
         quiet_child()
         config = self.config
         name = figure_mechanism(config)
-        ksm = {m: pd.read_parquet(self.out_dir / f) for m, f in zip(config.mechanisms, ksm_files)}
-        designs = {m: mech.design.as_vector() for m, mech in config.mechanisms.items()}
+        ksm, designs = read_ksm(config, self.out_dir, ksm_files)
         distal_length = config.mechanisms[name].drawing.n
         write_images(ksm_figure_makers(ksm, designs, name, distal_length), self.folder)
         write_grasp_gif(ksm, designs, name, distal_length, self.folder)
@@ -193,19 +191,18 @@ class KsmFigures:
 
     def collect(self, folder: Path) -> None:
         """Wait for the child, then move its files into ``folder``."""
-        self.child.join()
-        if self.child.exitcode != 0:
-            raise RuntimeError(f"drawing the KSM figures failed in their process "
-                               f"(exit code {self.child.exitcode}; its traceback is above)")
+        from core.processes import joined
+
+        joined(self.child, "drawing the KSM figures failed in their process")
         for path in sorted(self.folder.iterdir()):
             path.replace(folder / path.name)
 
     def close(self) -> None:
         import shutil
 
-        if self.child is not None and self.child.is_alive():  # this process failed or was interrupted
-            self.child.terminate()
-            self.child.join()
+        from core.processes import stopped
+
+        stopped(self.child)
         if self.folder is not None:
             shutil.rmtree(self.folder, ignore_errors=True)
 
@@ -219,7 +216,7 @@ def make_figures(data: ReportData, folder: Path, progress: Progress | None = Non
     and the GIF while this process draws the PNG and SVG files: the same files as
     drawing them all here. ``ksm_figures``, if started, has drawn the KSM figures and
     the GIF already; they are moved in."""
-    from core.processes import fork_context, fork_workers
+    from core.processes import fork_context, fork_workers, joined, stopped
 
     makers = figure_makers(data)
     early = ksm_figures is not None and ksm_figures.started
@@ -239,14 +236,9 @@ def make_figures(data: ReportData, folder: Path, progress: Progress | None = Non
         if child is None:
             write_pdf_and_gif(makers, data, folder, gif=not early)
         else:
-            child.join()
+            joined(child, "drawing figures.pdf and grasp.gif failed in its process")
     finally:
-        if child is not None and child.is_alive():  # this process failed or was interrupted
-            child.terminate()
-            child.join()
-    if child is not None and child.exitcode != 0:
-        raise RuntimeError(f"drawing figures.pdf and grasp.gif failed in its process "
-                           f"(exit code {child.exitcode}; its traceback is above)")
+        stopped(child)
     _tick(progress, "grasp.gif")
     _tick(progress, "figures.pdf")
     written = {stem: [f"{stem}.png", f"{stem}.svg"] for stem in makers}

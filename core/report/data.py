@@ -196,7 +196,7 @@ def read_data(config: StudyConfig, out_dir: Path, ksm_files, err_files, reused=(
         if entries.get(f, {}).get("config_sha256") != config.sha256:
             raise RuntimeError(f"{out_dir / f}: not made from {config.path} after the study ran")
     name = figure_mechanism(config)
-    ksm = {m: pd.read_parquet(out_dir / f) for m, f in zip(config.mechanisms, ksm_files)}
+    ksm, designs = read_ksm(config, out_dir, ksm_files)
     stored = {m: parquet_diagnostics(out_dir / f) for m, f in zip(config.mechanisms, ksm_files)}
     qsm, timings = {}, {"ksm": {}, "qsm": {}}
     for m, f in zip(config.mechanisms, ksm_files):
@@ -218,8 +218,7 @@ def read_data(config: StudyConfig, out_dir: Path, ksm_files, err_files, reused=(
     used = [{**entries[f], "reused": f in reused} for f in [*ksm_files, *err_files]]
     return ReportData(
         config=config, out_dir=out_dir,
-        designs={m: mech.design.as_vector() for m, mech in config.mechanisms.items()},
-        ksm=ksm, figure_mechanism=name, qsm=qsm,
+        designs=designs, ksm=ksm, figure_mechanism=name, qsm=qsm,
         error_summary=pd.read_parquet(out_dir / summary_file), timings=timings,
         machine=provenance.get("machine", {}), files=used,
         distal_length=config.mechanisms[name].drawing.n,
@@ -228,6 +227,14 @@ def read_data(config: StudyConfig, out_dir: Path, ksm_files, err_files, reused=(
         design_map=read_design_map(out_dir),
         validation=validation.read_validation(out_dir, config.mechanisms, config.sha256),
     )
+
+
+def read_ksm(config: StudyConfig, out_dir: Path, ksm_files) -> tuple[dict, dict]:
+    """(mechanism -> its KSM dataset table (pandas), mechanism -> its design vector)."""
+    import pandas as pd
+
+    ksm = {m: pd.read_parquet(out_dir / f) for m, f in zip(config.mechanisms, ksm_files)}
+    return ksm, {m: mech.design.as_vector() for m, mech in config.mechanisms.items()}
 
 
 def read_design_map(out_dir: Path):
