@@ -25,14 +25,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from core.config import ConfigError
 from core.linkage_config import COMMANDS, CompiledLinkage, LinkageStudyConfig
 from core.model.errors import ModelError, WorkspaceExit
 from core.model.variant_names import DEFAULT_VARIANT as PAPER_VARIANT
 from core.runs import StudyFailed
-from core.study_output import machine_info, tool_version
+from core.study_output import machine_info, resolved_yaml, tool_version
 from core.study_plan import StudyInputError, canonical_variants, step_label
 
 #: [rad] errors below this are at the generic KSM reference's own accuracy (each point is
@@ -330,11 +329,14 @@ def _entry(cfg, study, fmt, run: LinkageRun, **extra):
     return {**out, **extra}
 
 
-def write_run(session, cfg: LinkageStudyConfig, run: LinkageRun, study: str, machine=None) -> None:
-    """Stage the Parquet table and the MCAP recording of one run in ``session``."""
+def write_run(session, cfg: LinkageStudyConfig, run: LinkageRun, study: str, machine=None,
+              config_yaml: str | None = None) -> None:
+    """Stage the Parquet table and the MCAP recording of one run in ``session``.
+    ``config_yaml``: ``resolved_yaml(cfg)``, dumped once by a study of several runs."""
     from core.linkage_datasets import write_linkage_mcap, write_linkage_parquet
 
-    config_yaml = yaml.safe_dump(cfg.resolved, sort_keys=False)
+    if config_yaml is None:
+        config_yaml = resolved_yaml(cfg)
     prov = _provenance(cfg, study, {"run": {"kind": run.kind, "mechanism": run.mechanism,
                                             "step": run.step, "variant": run.variant, "rows": len(run)},
                                     "timings": run.timings, "machine": machine or machine_info()})
@@ -418,6 +420,7 @@ def sweep_study(cfg: LinkageStudyConfig, out, *, mechanisms=None, model="ksm", s
              "machine": machine}
     if model == "qsm":
         study["variant"] = variant
+    config_yaml = resolved_yaml(cfg)
     with OutputSession(Path(out), overwrite, study) as session:
         session.claim(files)
         for m in select_mechanisms(cfg, mechanisms):
@@ -426,7 +429,7 @@ def sweep_study(cfg: LinkageStudyConfig, out, *, mechanisms=None, model="ksm", s
             for run in runs:
                 if progress:
                     progress(f"computed {run.name}")
-                write_run(session, cfg, run, "sweep", machine)
+                write_run(session, cfg, run, "sweep", machine, config_yaml)
                 if progress:
                     progress(f"wrote {run.name}")
         session.commit()
@@ -471,6 +474,7 @@ def error_study(cfg: LinkageStudyConfig, out, *, mechanism=None, steps=None, ove
              "config_sha256": cfg.sha256, "tool_version": tool_version(), "machine": machine,
              "variants": names}
     paper, records = [], []
+    config_yaml = resolved_yaml(cfg)
     with OutputSession(Path(out), overwrite, study) as session:
         session.claim(files)
         for s in steps:
@@ -478,12 +482,13 @@ def error_study(cfg: LinkageStudyConfig, out, *, mechanism=None, steps=None, ove
                 if progress:
                     progress(f"computed {run.name}")
                 if run.variant in written:
-                    write_run(session, cfg, run, "error-study", machine)
+                    write_run(session, cfg, run, "error-study", machine, config_yaml)
                 if run.variant == PAPER_VARIANT:
                     paper.append(run)
                 records.append(_variant_record(cfg, m, run))
-        cols = _write_error_summary(session, cfg, m, paper, machine) if paper else None
-        vcols = _write_variant_summary(session, cfg, m, records, machine) if variants else None
+        cols = _write_error_summary(session, cfg, m, paper, machine, config_yaml) if paper else None
+        vcols = (_write_variant_summary(session, cfg, m, records, machine, config_yaml)
+                 if variants else None)
         session.commit()
         return session.entries, cols, vcols
 
@@ -506,13 +511,13 @@ def _error_columns(cfg, runs) -> dict:
     return cols
 
 
-def _write_error_summary(session, cfg, m, runs, machine) -> dict:
+def _write_error_summary(session, cfg, m, runs, machine, config_yaml: str) -> dict:
     """Stage ``error_<m>.parquet`` (one row per step of the paper's QSM); returns its columns."""
     from core.linkage_datasets import write_linkage_parquet
 
     cols = _error_columns(cfg, runs)
     name = f"error_{m}.parquet"
-    write_linkage_parquet(session.stage(name), cols, config_yaml=yaml.safe_dump(cfg.resolved, sort_keys=False),
+    write_linkage_parquet(session.stage(name), cols, config_yaml=config_yaml,
                           provenance=_provenance(cfg, "error-study", {"machine": machine}))
     session.add(name, {"format": "parquet", "study": "error-study", "kind": "error", "mechanism": m,
                        "rows": len(runs), "config_sha256": cfg.sha256, "linkage": True})
@@ -567,7 +572,7 @@ def variant_columns(cfg, m, records) -> dict:
     return cols
 
 
-def _write_variant_summary(session, cfg, m, records, machine) -> dict:
+def _write_variant_summary(session, cfg, m, records, machine, config_yaml: str) -> dict:
     """Stage ``variants_<m>.parquet``; its wall times go to the provenance and the manifest."""
     from core.linkage_datasets import write_linkage_parquet
 
@@ -578,7 +583,7 @@ def _write_variant_summary(session, cfg, m, records, machine) -> dict:
                 "cost_ratio_to_paper": (r["compute_s"] / max(1, r["steps"]) / paper[r["step"]]
                                         if paper.get(r["step"]) else None)} for r in records]
     name = f"variants_{m}.parquet"
-    write_linkage_parquet(session.stage(name), cols, config_yaml=yaml.safe_dump(cfg.resolved, sort_keys=False),
+    write_linkage_parquet(session.stage(name), cols, config_yaml=config_yaml,
                           provenance=_provenance(cfg, "error-study", {"machine": machine,
                                                                       "variant_timings": timings}))
     session.add(name, {"format": "parquet", "study": "error-study", "kind": "variants", "mechanism": m,

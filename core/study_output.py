@@ -100,8 +100,9 @@ def _entry(config: StudyConfig, study: str, fmt: str, run: RunResult | None, **e
     return {**base, **extra}
 
 
-def resolved_yaml(config: StudyConfig) -> str:
-    """The resolved config as the YAML text every file of a study carries."""
+def resolved_yaml(config) -> str:
+    """The resolved config (a ``StudyConfig`` or a ``LinkageStudyConfig``) as the YAML
+    text every file of a study carries."""
     return yaml.safe_dump(config.resolved, sort_keys=False)
 
 
