@@ -372,20 +372,13 @@ LOCK_NAME = "finger-compile.lock"
 
 
 def compile_linkage_kernels() -> None:
-    """Run, once, the generic model's KSM, QSM and derived columns on
-    configs/three-phalanx.yaml (fills the cache)."""
-    import numpy as np
-
-    from core.linkage_config import load_linkage_config
+    """Run, once, the generic model's design-map fast path and the "linkage" group's
+    tasks (config loading, KSM, QSM and derived columns on configs/three-phalanx.yaml),
+    one after the other in this process (fills the cache)."""
     from core.linkage_design_map import warm_up
-    from core.model.linkage import api
 
     warm_up()
-    cfg = load_linkage_config(Path(__file__).resolve().parents[1] / "configs" / "three-phalanx.yaml")
-    cl = next(iter(cfg.mechanisms.values()))
-    grid = np.linspace(cfg.sweep.start, cfg.sweep.start + 0.01 * (cfg.sweep.stop - cfg.sweep.start), 3)
-    rows = api.ksm_rows(cl.linkage, cl.q_closed, cl.mode_sign, grid)
-    api.qsm_rows(cl.linkage, rows[0], cl.mode_sign, grid)
+    compile_tasks(tasks_of(["linkage"]), [])
 
 
 def _stamp(folder: Path, group: str) -> Path:
