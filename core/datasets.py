@@ -474,13 +474,9 @@ def frame_rows(is_event: np.ndarray, max_frames: int = MAX_FRAMES) -> tuple[np.n
     Every row when there are at most ``max_frames + 1``; otherwise every k-th
     row, every event row and the last row.
     """
-    n = is_event.shape[0]
-    stride = max(1, math.ceil((n - 1) / max_frames))
-    keep = np.zeros(n, dtype=bool)
-    keep[::stride] = True
-    keep |= is_event.astype(bool)
-    keep[-1] = True
-    return np.flatnonzero(keep), stride
+    index, stride = frame_rows_without_events(is_event.shape[0], max_frames)
+    events = np.flatnonzero(is_event)
+    return (np.union1d(index, events) if events.size else index), stride
 
 
 def frame_rows_without_events(rows: int, max_frames: int = MAX_FRAMES) -> tuple[np.ndarray, int]:
