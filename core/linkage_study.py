@@ -30,7 +30,7 @@ from core.config import ConfigError
 from core.linkage_config import COMMANDS, CompiledLinkage, LinkageStudyConfig
 from core.model.errors import ModelError, WorkspaceExit
 from core.model.variant_names import DEFAULT_VARIANT as PAPER_VARIANT
-from core.runs import StudyFailed
+from core.runs import StudyFailed, compile_in_children
 from core.study_output import machine_info, resolved_yaml, tool_version
 from core.study_plan import StudyInputError, canonical_variants, step_label
 
@@ -360,23 +360,17 @@ def choose_kernels(path, mechanisms=None, model: str = "ksm") -> str | None:
     from core.config import config_document
 
     if model != "ksm":
-        return compile_in_children(kernels.compiled_run())
-    try:
-        data = config_document(path)
-        points, count = int(data["sweep"]["points"]), len(mechanisms or data["mechanisms"])
-    except Exception:  # noqa: BLE001 - any problem is the config loader's to report
-        return None
-    return compile_in_children(kernels.choose(points * count * kernels.LINKAGE_WEIGHT, groups=("linkage",)))
-
-
-def compile_in_children(mode: str) -> str:
-    """In the compiled ``mode``, have the generic model's kernels that numba's cache
-    lacks compiled in two children at once, and wait for them (``core.warmup``): this
-    process then only loads them. Returns ``mode``."""
-    if mode == "compiled":
-        from core.warmup import compile_groups
-
-        compile_groups([], ("linkage",))
+        mode = kernels.compiled_run()
+    else:
+        try:
+            data = config_document(path)
+            points, count = int(data["sweep"]["points"]), len(mechanisms or data["mechanisms"])
+        except Exception:  # noqa: BLE001 - any problem is the config loader's to report
+            return None
+        mode = kernels.choose(points * count * kernels.LINKAGE_WEIGHT, groups=("linkage",))
+    # When compiled, the generic model's kernels the cache lacks compile in two children at
+    # once, and this process only loads them.
+    compile_in_children([], groups=("linkage",))
     return mode
 
 

@@ -50,7 +50,7 @@ GROUPS = ("ksm", "qsm")
 #: variants and the polish) compile once. A task runs its kernels from the rest
 #: configuration or from QSM rows, never through the KSM sweep, which the first
 #: child is compiling at the same time. Tasks of one child run in this order. The
-#: generic linkage's kernels ("linkage", ``core.linkage_study.compile_in_children``)
+#: generic linkage's kernels ("linkage", ``core.linkage_study.choose_kernels``)
 #: split the same way: its config loading and KSM in one child, its QSM and derived
 #: columns in the other.
 TASKS = {"ksm_sweep": ("ksm", 0), "stiffness_terms": ("ksm", 1),
