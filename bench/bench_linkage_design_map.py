@@ -1,16 +1,13 @@
 """Benchmark of ``finger design-map`` on a linkage config: configs/three-phalanx.yaml,
-mechanism stick, (return_2 stiffness, actuator stiffness), 201 command points per
-design, on a LocalCluster of 2 workers (core.linkage_design_map, fast path).
+mechanism stick, a 100 x 100 grid of (return_2 stiffness, actuator stiffness), 201
+command points per design, on a LocalCluster of 2 workers (core.linkage_design_map,
+fast path): the map of 10^4 designs whose target is <= 30 s warm on 2 cores, measured
+whole (manifest included).
 
-The issue's target is a map of 10^4 designs in <= 30 s warm on 2 cores. The
-bench measures a 20 x 20 map and extrapolates, labelled as such:
-cluster start + warm-up as measured, plus the measured compute wall time per
-design (first task to last part, divided by the designs) times 10^4; and
-the same start plus the per-design cost measured in this process times 10^4
-over the workers (the map on two free cores: other jobs on the machine slow
-the workers, never this estimate). ``run()`` returns rows ``(name, measured, target, baseline,
-ratio)``; the per-design rows compare against the same designs run serially in
-this process (ratio = measured / baseline).
+``run()`` returns rows ``(name, measured, target, baseline, ratio)``. The baseline
+of the map is its designs' cost in this process, one after the other (the cost per
+design measured on SAMPLE designs spread over the grid, times the designs): ratio =
+measured / baseline, so 0.5 is two workers with no overhead.
 """
 from __future__ import annotations
 
@@ -24,10 +21,10 @@ from bench import Row  # the runner's row type
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "configs" / "three-phalanx.yaml"
-VARY = ("linkage.springs.return_2.stiffness=50:800 N/m:20:log",
-        "linkage.actuator.stiffness=0.05:1 N*m/rad:20:log")
-POINTS, WORKERS, TARGET_DESIGNS, TARGET_S = 201, 2, 10_000, 30.0
-SAMPLE = 400  # designs timed serially for the baseline (the whole 20 x 20 grid)
+VARY = ("linkage.springs.return_2.stiffness=50:800 N/m:100:log",
+        "linkage.actuator.stiffness=0.05:1 N*m/rad:100:log")
+POINTS, WORKERS, TARGET_S = 201, 2, 30.0
+SAMPLE = 400  # designs timed serially for the baseline (every 25th of the grid)
 
 
 def _spec(chunk_size: int = 0):
@@ -66,11 +63,8 @@ def serial_per_design(spec, fast: bool | None = None) -> float:
 
 
 def run(repeats: int = 1) -> list[Row]:
-    """The benchmark rows (medians over ``repeats`` maps)."""
-    # The default chunking (about 64 chunks: balanced over the workers). Its chunks
-    # are smaller than the 10^4-design map's (7 designs, not 157), so the per-task
-    # overhead in the extrapolation is an upper bound.
-    spec = _spec()
+    """The benchmark rows (medians over ``repeats`` maps of 10^4 designs)."""
+    spec = _spec()  # the default chunking: about 64 chunks, balanced over the workers
     maps = [_one_map(spec) for _ in range(repeats)]
     runs = [r for _, r in maps]
     wall = statistics.median(w for w, _ in maps)
@@ -78,26 +72,18 @@ def run(repeats: int = 1) -> list[Row]:
     compute = statistics.median(r.compute_seconds for r in runs)
     workers = runs[0].workers
     n = spec.n_designs
-    per_design = compute / n                   # wall per design on `workers` cores
     in_chunks = statistics.median(r.chunk_seconds for r in runs) / n  # a worker's own time
     serial = serial_per_design(spec)
     slow = serial_per_design(spec, fast=False)
-    extrapolated = startup + per_design * TARGET_DESIGNS
     label = (f"linkage design map, three-phalanx, {spec.shape[0]}x{spec.shape[1]} designs x "
              f"{spec.sweep.points} points on {workers} cores")
     return [
-        Row(f"linkage design map, three-phalanx, 10^4 designs x {POINTS} points on {workers} cores "
-            f"[s] (EXTRAPOLATED from {n} designs: start + {TARGET_DESIGNS} x compute per design)",
-            extrapolated, TARGET_S, serial * TARGET_DESIGNS, extrapolated / (serial * TARGET_DESIGNS)),
-        Row(f"  same, EXTRAPOLATED from this process' cost per design (start + {TARGET_DESIGNS} x "
-            f"serial / {workers}: full cores, no other load) [s]",
-            startup + serial * TARGET_DESIGNS / workers, TARGET_S, None, None),
-        Row(f"{label}: total, measured [s]", wall, None, serial * n, wall / (serial * n)),
+        Row(f"{label}: total, measured, warm [s]", wall, TARGET_S, serial * n, wall / (serial * n)),
         Row("  cluster start + worker warm-up [s]", startup, None, None, None),
         Row("  compute, first task to last part [s]", compute, None, serial * n / workers,
             compute / (serial * n / workers)),
-        Row("  KSM + diagnostics per design per core, fast path [ms]", per_design * workers * 1e3,
-            None, serial * 1e3, per_design * workers / serial),
+        Row("  KSM + diagnostics per design per core, fast path [ms]", compute / n * workers * 1e3,
+            None, serial * 1e3, compute / n * workers / serial),
         Row("  same, inside the workers' chunks (sum of chunk times / designs) [ms]",
             in_chunks * 1e3, None, serial * 1e3, in_chunks / serial),
         Row("  per design, this process, recompiling every design [ms]", slow * 1e3, None,

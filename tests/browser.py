@@ -33,6 +33,10 @@ FIRST_HEIGHT = 800
 #: Seconds any one protocol command, or the page's load, may take.
 TIMEOUT = 60.0
 
+#: Set (to anything) where the browser tests must run: CI sets it once Chromium is
+#: installed, so that a missing browser or report fails there instead of skipping.
+REQUIRE_BROWSER = "FINGER_REQUIRE_BROWSER"
+
 #: The page's images, in document order, as the browser decoded them.
 IMAGES_JS = """JSON.stringify(Array.from(document.images, img => ({
     src: img.getAttribute('src'), naturalWidth: img.naturalWidth, complete: img.complete})))"""

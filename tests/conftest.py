@@ -64,9 +64,11 @@ def deleting(dotted: str):
 @pytest.fixture(scope="session")
 def chromium():
     """Path of headless Chromium for the ``browser`` tests; they skip, saying why, without it."""
-    from tests.browser import find_chromium
+    from tests.browser import REQUIRE_BROWSER, find_chromium
 
     path = find_chromium()
+    if path is None and os.environ.get(REQUIRE_BROWSER):
+        pytest.fail(f"{REQUIRE_BROWSER} is set but Chromium was not found")
     if path is None:
         pytest.skip("Chromium not found: install Debian's `chromium` package (.ci/run does) "
                     "or set FINGER_CHROMIUM to a Chromium binary")

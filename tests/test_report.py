@@ -4,6 +4,7 @@ Parquet files, independently of core.report)."""
 from __future__ import annotations
 
 import json
+import os
 import re
 from html.parser import HTMLParser
 from pathlib import Path
@@ -460,6 +461,10 @@ def test_report_reads_in_a_browser(built, chromium):
 
 @pytest.mark.browser
 def test_generated_report_in_outputs_reads_in_a_browser(chromium):
+    from tests.browser import REQUIRE_BROWSER
+
     if not OUTPUTS_PAGE.is_file():
+        if os.environ.get(REQUIRE_BROWSER):
+            pytest.fail(f"{REQUIRE_BROWSER} is set but {OUTPUTS_PAGE} is missing: `make report` writes it")
         pytest.skip("no outputs/report/index.html: `make report` writes it")
     look_at_in_a_browser(OUTPUTS_PAGE, chromium)
