@@ -19,7 +19,6 @@ matplotlib.rcParams["svg.hashsalt"] = "finger"  # stable SVG ids: same data, sam
 
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from matplotlib.animation import PillowWriter  # noqa: E402
 
 from core.model import layout  # noqa: E402
 from core.model.design import I_M, I_THPC, I_XQC, I_YQC  # noqa: E402
@@ -320,6 +319,11 @@ class FingerArtists:
         self.dots.set_data(*np.array([j[k] for k in _JOINT_DOTS]).T)
         self.contacts.set_data(*np.array([j["x_p"], j["x_q"]]).T)
 
+    @property
+    def moving(self) -> list:
+        """The artists ``update`` moves (an animation redraws these alone)."""
+        return [*self.bodies.values(), *self.links.values(), self.dots, self.contacts]
+
 
 def plot_finger(th_p: float, th_1: float, p: np.ndarray, *, ax=None, l_q=None,
                 distal_length=None, title=None, limits=None, labels=True):
@@ -366,8 +370,17 @@ def animation_rows(run, frames: int) -> np.ndarray:
 
 
 def animate_grasp(run, p: np.ndarray, path: Path, *, distal_length=None, frames=60, fps=10, dpi=64):
-    """Write an animated GIF of the finger along ``run`` (about ``frames`` rows, every
-    event row kept) with matplotlib.animation and PillowWriter. Returns ``path``.
+    """Write an animated GIF of the finger along ``run`` (``grasp_animation``) with
+    ``write_gif``. Returns ``path``."""
+    fig, moving, each_frame = grasp_animation(run, p, distal_length=distal_length, frames=frames)
+    write_gif(fig, path, moving, each_frame, fps=fps, dpi=dpi)
+    plt.close(fig)
+    return path
+
+
+def grasp_animation(run, p: np.ndarray, *, distal_length=None, frames=60):
+    """(figure, the artists that move, an iterator moving them to each frame in turn) of
+    the finger along ``run``: about ``frames`` rows, every event row kept.
 
     x_q is drawn at the row's frozen l_q once the second contact is established,
     before that at layout's default."""
@@ -387,19 +400,67 @@ def animate_grasp(run, p: np.ndarray, path: Path, *, distal_length=None, frames=
     art = FingerArtists(ax, joints(0), labels=False)
     ax.set_xlim(limits[0], limits[1])
     ax.set_ylim(limits[2], limits[3])
+    # Plain-text title: mathtext re-parsed on each frame is the slowest part of a frame.
     title = ax.set_title("", fontsize=9)
 
-    # One draw per frame: PillowWriter.grab_frame renders the figure itself
-    # (FuncAnimation would draw every frame twice). Plain-text title: mathtext
-    # re-parsed on each frame is the slowest part of a frame.
-    writer = PillowWriter(fps=fps)
-    with writer.saving(fig, str(path), dpi):
+    def each_frame():
         for frame, k in enumerate(rows):
             art.update(joints(frame))
             title.set_text(f"ρ0 = {rho0[k] * MM:.2f} mm, ρ = {rho[k] * MM:.2f} mm\n{STATE_NAMES[state[k]]}")
-            writer.grab_frame()
-    plt.close(fig)
-    return path
+            yield
+
+    return fig, [*art.moving, title], each_frame()
+
+
+def redrawn_layer(moving: list) -> list:
+    """The artists an animation draws on each frame, in drawing order: ``moving`` and,
+    in the same axes, every line, patch and text with a zorder at least the lowest
+    of theirs (so what lay above a moving artist in a full draw still does). The
+    axes' grid, ticks and spines are left in the still image."""
+    from matplotlib.axis import Axis
+    from matplotlib.spines import Spine
+
+    ids = {id(a) for a in moving}
+    layer = list(moving)
+    for ax in {a.axes for a in moving if a.axes is not None}:
+        lowest = min(a.get_zorder() for a in moving if a.axes is ax)
+        layer += [a for a in ax.get_children()
+                  if id(a) not in ids and a is not ax.patch and not isinstance(a, (Axis, Spine))
+                  and a.get_zorder() >= lowest]
+    return sorted(layer, key=lambda a: a.get_zorder())
+
+
+def write_gif(fig, path: Path, moving: list, frames, *, fps: float, dpi: float) -> None:
+    """Write ``path``, an animated GIF of ``fig`` at ``dpi``: one frame for each item of
+    the iterable ``frames`` (taking one moves the artists ``moving`` to that frame),
+    each shown 1/``fps`` s, looped (the frames, timing and loop of matplotlib's PillowWriter).
+
+    The figure is drawn in full once, without ``redrawn_layer(moving)``; each frame puts
+    that still image back and draws the layer on top of it (blitting in the Agg
+    canvas). Only the layer's artists differ from a full draw of the frame: they lie
+    above the axes' grid lines and spines, which a full draw puts above artists of
+    zorder below 1.5 and 2.5."""
+    from PIL import Image
+
+    layer = redrawn_layer(moving)
+    for a in layer:
+        a.set_animated(True)
+    fig.set_dpi(dpi)
+    canvas = fig.canvas
+    still, images = None, []
+    for _ in frames:
+        if still is None:
+            canvas.draw()  # all but the layer, laid out at this frame
+            still = canvas.copy_from_bbox(fig.bbox)
+        else:
+            canvas.restore_region(still)
+        for a in layer:
+            fig.draw_artist(a)
+        rgb = Image.frombuffer("RGBA", canvas.get_width_height(), canvas.buffer_rgba(), "raw", "RGBA", 0, 1)
+        # A palette of its own per frame, by Pillow's octree: a tenth of the time of the
+        # median cut that saving RGB frames runs, within a few levels of each colour.
+        images.append(rgb.convert("RGB").quantize(256, method=Image.Quantize.FASTOCTREE))
+    images[0].save(path, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
 
 
 def close(fig) -> None:
@@ -414,7 +475,7 @@ def phase_point(p: np.ndarray) -> tuple[float, float]:
 
 __all__ = [
     "plot_fig4", "plot_fig5", "plot_fig6", "plot_margins", "plot_finger", "plot_finger_sequence",
-    "animate_grasp", "contact_state_map", "stage_spans", "envelope", "finger_limits", "phase_point",
+    "animate_grasp", "grasp_animation", "write_gif", "contact_state_map", "stage_spans", "envelope", "finger_limits", "phase_point",
     "step_label", "close",
 ]
 

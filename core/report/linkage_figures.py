@@ -12,7 +12,7 @@ red cross, the contact segment in purple and a star where the contact acts.
 Coordinates in mm, base frame, equal aspect.
 
 ``animate_linkage`` writes a GIF of a KSM sweep (at most ``frames`` frames,
-every contact event among them; PillowWriter), and ``plot_closing_sequence``
+every contact event among them; ``figures.write_gif``), and ``plot_closing_sequence``
 the phalanx angles against the command with the contact events marked.
 Positions come from ``core.model.linkage.layout``; the body points from
 ``core.linkage_points``.
@@ -35,8 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from core.report.figures import _BODY_FILL, MM, _axes, plt  # Agg backend, set by figures
-from matplotlib.animation import PillowWriter  # noqa: E402 (after the backend)
+from core.report.figures import _BODY_FILL, MM, _axes, plt, write_gif  # Agg backend, set by figures
 
 from core.linkage_config import CompiledLinkage, load_linkage_config
 from core.linkage_points import body_points
@@ -225,6 +224,13 @@ class LinkageArtists:
         self.held.set_data(*(f.anchors[est] * MM).reshape(-1, 2).T)
         self.acting.set_data(*(f.contact[est] * MM).reshape(-1, 2).T)
 
+    @property
+    def moving(self) -> list:
+        """The artists ``update`` moves (an animation redraws these alone)."""
+        return [*self.bodies.values(), *self.labels.values(), *self.springs,
+                *(a for a in (self.actuator, self.motor) if a is not None),
+                self.joints, *self.segments, self.free, self.held, self.acting]
+
 
 def plot_linkage(compiled: CompiledLinkage, q=None, *, state_mask: int = 0, contact_pt=None, ax=None,
                  title=None, limits=None, labels=True, legend=True, drawing: LinkageDrawing | None = None):
@@ -281,8 +287,18 @@ def frame_rows(event, frames: int) -> np.ndarray:
 
 
 def animate_linkage(compiled: CompiledLinkage, rows, path: Path, *, frames=60, fps=10, dpi=64) -> Path:
-    """Write an animated GIF of ``compiled`` along the KSM rows ``rows`` (at most
-    ``frames`` frames, every contact event kept) with PillowWriter. Returns ``path``."""
+    """Write an animated GIF of ``compiled`` along the KSM rows ``rows``
+    (``linkage_animation``) with ``figures.write_gif``. Returns ``path``."""
+    fig, moving, each_frame = linkage_animation(compiled, rows, frames=frames)
+    write_gif(fig, path, moving, each_frame, fps=fps, dpi=dpi)
+    plt.close(fig)
+    return Path(path)
+
+
+def linkage_animation(compiled: CompiledLinkage, rows, *, frames=60):
+    """(figure, the artists that move, an iterator moving them to each frame in turn) of
+    ``compiled`` along the KSM rows ``rows``: at most ``frames`` frames, every contact
+    event kept."""
     d = LinkageDrawing.of(compiled)
     r = layout.split_rows(d.lk, rows)
     ks = frame_rows(r.event, frames)
@@ -294,14 +310,14 @@ def animate_linkage(compiled: CompiledLinkage, rows, path: Path, *, frames=60, f
     ax.set_xlim(lim[0], lim[1])
     ax.set_ylim(lim[2], lim[3])
     title = ax.set_title("", fontsize=9)
-    writer = PillowWriter(fps=fps)
-    with writer.saving(fig, str(path), dpi):
-        for k, f in zip(ks, all_frames):  # one draw per frame (as figures.animate_grasp)
+
+    def each_frame():
+        for k, f in zip(ks, all_frames):
             art.update(f)
             title.set_text(f"{command_text(compiled, r.u[k])}\n{contacts_text(compiled, r.state[k])}")
-            writer.grab_frame()
-    plt.close(fig)
-    return Path(path)
+            yield
+
+    return fig, [*art.moving, title], each_frame()
 
 
 def shade_contact_count(ax, u, state, n_contacts: int) -> None:
@@ -523,7 +539,7 @@ def main(argv=None) -> int:
 
 
 __all__ = ["LinkageDrawing", "LinkageArtists", "plot_linkage", "plot_linkage_poses", "row_pose", "animate_linkage",
-           "plot_closing_sequence", "plot_linkage_fig4", "plot_linkage_fig5", "plot_linkage_fig6",
+           "linkage_animation", "plot_closing_sequence", "plot_linkage_fig4", "plot_linkage_fig5", "plot_linkage_fig6",
            "phalanx_degrees", "shade_contact_count", "mark_events", "event_changes", "frame_rows", "zigzag", "sweep_rows", "main"]
 
 if __name__ == "__main__":
