@@ -81,8 +81,10 @@ def test_report_files_exist_and_are_not_empty(built):
     pdf = (folder / "figures.pdf").read_bytes()
     assert pdf.startswith(b"%PDF") and len(re.findall(rb"/Type\s*/Page\b", pdf)) == len(stems)
     from PIL import Image
-    with Image.open(folder / "grasp.gif") as gif:
-        assert gif.n_frames >= 30
+    ksm_a = pd.read_parquet(built["out"] / "ksm_a.parquet")
+    with Image.open(folder / "grasp.gif") as gif:  # every 100 ms, looped
+        assert gif.n_frames == len(figures.animation_rows(ksm_a, 60)) >= 60
+        assert gif.info["duration"] == 100 and gif.info["loop"] == 0
     assert not [p for p in built["out"].iterdir()
                 if ".tmp-" in p.name or ".old-" in p.name or p.name.startswith(STAGE_PREFIX)]
 
@@ -382,36 +384,36 @@ def test_envelope_keeps_extremes():
     assert xs.size <= 1000 and ys.max() == y.max() and ys.min() == y.min()
 
 
-def test_ksm_figures_drawn_beside_the_error_study_are_those_drawn_here(built, tmp_path):
-    """The KSM figures (drawn by a forked child while the error study ran, on two CPUs)
-    are the bytes this process draws from the same datasets. (grasp.gif, drawn there by
-    the same function, is left out to keep the suite short: its 62 frames are the
-    longest drawing of the report.)"""
+def test_figures_drawn_in_the_child_are_those_drawn_here(built, tmp_path):
+    """Every figure and figures.pdf (drawn by a forked child, the KSM figures while the
+    error study ran, on two CPUs) are the bytes this process draws from the same
+    datasets in page order."""
+    from core.report.data import needed_files, read_data
+
     cfg = load_config(built["config"])
-    ksm = {m: pd.read_parquet(built["out"] / f"ksm_{m}.parquet") for m in cfg.mechanisms}
-    designs = {m: mech.design.as_vector() for m, mech in cfg.mechanisms.items()}
-    name = "a"
-    distal = cfg.mechanisms[name].drawing.n
-    build.write_images(build.ksm_figure_makers(ksm, designs, name, distal), tmp_path)
-    files = [f"{stem}.{ext}" for stem in build.KSM_FIGURES for ext in ("png", "svg")]
+    data = read_data(cfg, built["out"], *needed_files(cfg))
+    makers = build.figure_makers(data)
+    with build.PagedFigures(tmp_path, makers) as paged:
+        build.write_figures(makers, paged)
+    files = [build.PDF_NAME, *(f"{stem}.{ext}" for stem in makers for ext in ("png", "svg"))]
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(files)
     for f in files:
         assert (tmp_path / f).read_bytes() == (built["page"].parent / f).read_bytes(), f
 
 
-def test_ksm_figures_child_that_fails_is_an_error_and_leaves_nothing(tmp_path):
+def test_figure_child_that_fails_is_an_error_and_leaves_nothing(tmp_path):
     from core.processes import fork_workers
 
     if fork_workers() < 2:
-        pytest.skip("one CPU: the KSM figures are drawn in the command's own process")
+        pytest.skip("one CPU: the figures are drawn in the command's own process")
     cfg = load_config(small_config(tmp_path))
-    early = build.KsmFigures(cfg, tmp_path)
-    early.start([f"missing_{m}.parquet" for m in cfg.mechanisms])  # the child cannot read them
+    child = build.FigureChild(cfg, tmp_path)
+    child.start([f"missing_{m}.parquet" for m in cfg.mechanisms])  # the child cannot read them
     try:
-        with pytest.raises(RuntimeError, match="KSM figures failed in their process"):
-            early.collect(tmp_path)
+        with pytest.raises(RuntimeError, match="drawing the figures failed in their process"):
+            child.collect(tmp_path)
     finally:
-        early.close()
+        child.close()
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(STAGE_PREFIX)]
 
 

@@ -2,9 +2,9 @@
 point by point and in one.
 
 * Fig. 5's contact-state map against ``qg2011.state_of_angles`` at every grid point;
-* a PDF page laid out without rasterizing (``build.write_pdf``) against the page
-  saved after the figure's PNG, which settles the layout (how every page was made
-  when the PNG, SVG and PDF were drawn in one process): the same bytes.
+* the pages of ``build.PagedFigures`` (each saved after its figure's PNG and SVG,
+  held while an earlier page is missing) against pages saved right after each
+  figure's PNG, in order: the same bytes.
 """
 from __future__ import annotations
 
@@ -38,7 +38,7 @@ def test_contact_state_map_is_state_of_angles_at_every_point():
     assert set(np.unique(got)) == {0, 1, 2}
 
 
-def test_pdf_page_laid_out_without_rasterizing_is_the_page_saved_after_the_png(ksm_runs, tmp_path):
+def test_pages_held_for_their_turn_are_the_pages_saved_after_each_png(ksm_runs, tmp_path):
     p = paper_design("a").as_vector()
     makers = {"fig4": lambda: F.plot_fig4(ksm_runs["a"]), "fig5": lambda: F.plot_fig5(ksm_runs, p, resolution=60)}
     with PdfPages(tmp_path / "one.pdf", metadata={"Title": "finger report figures", "CreationDate": None}) as pdf:
@@ -48,5 +48,9 @@ def test_pdf_page_laid_out_without_rasterizing_is_the_page_saved_after_the_png(k
             fig.set_layout_engine("none")
             pdf.savefig(fig)
             F.close(fig)
-    build.write_pdf(makers, tmp_path / "two.pdf")
-    assert (tmp_path / "two.pdf").read_bytes() == (tmp_path / "one.pdf").read_bytes()
+    paged_dir = tmp_path / "paged"
+    paged_dir.mkdir()
+    with build.PagedFigures(paged_dir, makers) as paged:
+        paged.write("fig5", makers["fig5"]())  # held until fig4's page is written
+        paged.write("fig4", makers["fig4"]())
+    assert (paged_dir / build.PDF_NAME).read_bytes() == (tmp_path / "one.pdf").read_bytes()

@@ -1,6 +1,10 @@
 """How the report's files are drawn: a GIF blitted frame by frame against one drawn
-in full for every frame (matplotlib's PillowWriter)."""
+in full for every frame (matplotlib's PillowWriter), and ``build.PagedFigures``, the
+PNG, SVG and PDF page of each figure from one figure object, its pages in order
+whatever the order the figures are drawn in."""
 from __future__ import annotations
+
+import re
 
 import numpy as np
 import pytest
@@ -9,7 +13,7 @@ from PIL import Image
 
 from core import runs
 from core.config import load_config
-from core.report import figures as F
+from core.report import build, figures as F
 from tests.test_datasets import PAPER
 
 pytestmark = pytest.mark.image
@@ -94,3 +98,56 @@ def test_redrawn_layer_keeps_what_lay_above_a_moving_artist():
     assert layer[0] is moving and above in layer and title in layer and below not in layer
     assert [a.get_zorder() for a in layer] == sorted(a.get_zorder() for a in layer)
     F.close(fig)
+
+
+def _pdf_pages(path) -> list[tuple[float, float]]:
+    """(width, height) [pt] of each page of a PDF written by matplotlib, in page order."""
+    pdf = path.read_bytes()
+    kids = re.search(rb"/Kids\s*\[([^\]]*)\]", pdf).group(1)
+    sizes = []
+    for obj in re.findall(rb"(\d+)\s+0\s+R", kids):
+        body = re.search(rb"\n" + obj + rb"\s+0\s+obj(.*?)endobj", pdf, re.S).group(1)
+        box = re.search(rb"/MediaBox\s*\[\s*([\d.\s]+)\]", body).group(1).split()
+        sizes.append((float(box[2]), float(box[3])))
+    return sizes
+
+
+def _sized(w, h):
+    return lambda: F.plt.figure(figsize=(w, h), layout="constrained")
+
+
+def test_paged_figures_writes_pages_in_page_order_whatever_the_drawing_order(tmp_path):
+    makers = {"a": _sized(2, 1), "b": _sized(3, 1), "c": _sized(4, 1), "d": _sized(5, 1)}
+    with build.PagedFigures(tmp_path, ["a", "b", "c"]) as paged:
+        paged.write("c", makers["c"]())  # before its turn: held
+        paged.write("b", makers["b"]())
+        assert paged.written == {"b", "c"} and paged.paged == 0
+        build.write_figures(makers, paged)  # draws a and d only
+    assert _pdf_pages(tmp_path / build.PDF_NAME) == [(144.0, 72.0), (216.0, 72.0), (288.0, 72.0), (360.0, 72.0)]
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
+        [build.PDF_NAME, *(f"{s}.{e}" for s in "abcd" for e in ("png", "svg"))])
+
+
+def test_paged_figures_refuses_a_missing_page_and_a_reordering(tmp_path):
+    with pytest.raises(RuntimeError, match=r"no figure for pages \['b'\]"):
+        with build.PagedFigures(tmp_path, ["a", "b"]) as paged:
+            paged.write("a", _sized(2, 1)())
+    with build.PagedFigures(tmp_path, ["a"]) as paged:
+        with pytest.raises(ValueError, match="does not continue"):
+            paged.expect(["b", "a"])
+        paged.write("a", _sized(2, 1)())
+
+
+def test_report_pages_are_the_figures_in_page_order_at_their_sizes(paper_a, tmp_path):
+    """The paper's KSM figures: one page each, in order, of the figure's own size."""
+    sweep, p, distal = paper_a
+    makers = build.ksm_figure_makers({"a": sweep}, {"a": p}, "a", distal)
+    del makers["fig5"]  # the slowest to draw; its page is checked in test_report_arrays
+    sizes = []
+    for make in makers.values():
+        fig = make()
+        sizes.append(tuple(72.0 * fig.get_size_inches()))
+        F.close(fig)
+    with build.PagedFigures(tmp_path, makers) as paged:
+        build.write_figures(makers, paged)
+    np.testing.assert_allclose(_pdf_pages(tmp_path / build.PDF_NAME), sizes, rtol=0, atol=1e-3)

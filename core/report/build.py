@@ -91,37 +91,72 @@ def figure_makers(data: ReportData) -> dict:
     return makers
 
 
-def write_images(makers: dict, folder: Path, progress: Progress | None = None) -> None:
-    """Each figure as ``<stem>.png`` (FIGURE_DPI) and ``<stem>.svg`` in ``folder``."""
-    from core.report import figures as F
+PDF_NAME = "figures.pdf"
 
-    for stem, make in makers.items():
-        fig = make()
-        fig.savefig(folder / f"{stem}.png", dpi=FIGURE_DPI)
-        # The layout is settled by the first save; solving it again for the
-        # SVG would only repeat the text measurements.
+
+class PagedFigures:
+    """Figures saved as ``<stem>.png`` (``FIGURE_DPI``) and ``<stem>.svg`` in ``folder`` and
+    as the pages of the PDF ``folder/PDF_NAME`` in the order ``pages`` (stems), each page
+    from the figure its PNG was drawn from, in the layout that save settled. A figure
+    written before its page's turn stays open until the pages ahead of it are written;
+    ``expect`` lengthens ``pages`` once more figures are known. Closing (``with``) ends
+    the PDF: every page in ``pages`` must have been written."""
+
+    def __init__(self, folder: Path, pages, title: str = "finger report figures"):
+        from matplotlib.backends.backend_pdf import PdfPages
+
+        self.folder, self.pages, self.held, self.paged = Path(folder), list(pages), {}, 0
+        self.pdf = PdfPages(self.folder / PDF_NAME, metadata={"Title": title, "CreationDate": None})
+
+    @property
+    def written(self) -> set:
+        """The stems whose PNG and SVG are written."""
+        return set(self.pages[:self.paged]) | set(self.held)
+
+    def expect(self, pages) -> None:
+        """Page order ``pages``: the current one followed by more stems."""
+        pages = list(pages)
+        if pages[:len(self.pages)] != self.pages:
+            raise ValueError(f"page order {pages} does not continue {self.pages}")
+        self.pages = pages
+
+    def write(self, stem: str, fig) -> None:
+        """``fig`` as ``stem``'s PNG and SVG, and its page once its turn comes."""
+        from core.report.figures import close
+
+        fig.savefig(self.folder / f"{stem}.png", dpi=FIGURE_DPI)
+        # The layout is settled by the first save; solving it again for the SVG and
+        # the page would only repeat the text measurements.
         fig.set_layout_engine("none")
-        fig.savefig(folder / f"{stem}.svg", metadata={"Date": None})
-        F.close(fig)
+        fig.savefig(self.folder / f"{stem}.svg", metadata={"Date": None})
+        self.held[stem] = fig
+        while self.paged < len(self.pages) and self.pages[self.paged] in self.held:
+            page = self.held.pop(self.pages[self.paged])
+            self.pdf.savefig(page)
+            close(page)
+            self.paged += 1
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, kind, *_):
+        from core.report.figures import close
+
+        for fig in self.held.values():
+            close(fig)
+        self.pdf.close()
+        if kind is None and self.paged < len(self.pages):
+            raise RuntimeError(f"{self.folder / PDF_NAME}: no figure for pages {self.pages[self.paged:]}")
+
+
+def write_figures(makers: dict, paged: PagedFigures, progress: Progress | None = None) -> None:
+    """Draw each figure of ``makers`` (stem -> a function drawing it, in page order) not
+    yet in ``paged`` and write it there."""
+    paged.expect([*paged.pages, *(stem for stem in makers if stem not in paged.pages)])
+    for stem, make in makers.items():
+        if stem not in paged.written:
+            paged.write(stem, make())
         _tick(progress, stem)
-
-
-def write_pdf(makers: dict, path: Path) -> None:
-    """Every figure as a page of the PDF ``path``, each in the layout of its PNG."""
-    from matplotlib.backends.backend_pdf import PdfPages
-
-    from core.report import figures as F
-
-    with PdfPages(path, metadata={"Title": "finger report figures", "CreationDate": None}) as pdf:
-        for make in makers.values():
-            fig = make()
-            dpi = fig.dpi
-            fig.set_dpi(FIGURE_DPI)      # the layout the PNG's save settles, at its resolution,
-            fig.draw_without_rendering()  # without rasterizing it
-            fig.set_dpi(dpi)
-            fig.set_layout_engine("none")
-            pdf.savefig(fig)
-            F.close(fig)
 
 
 def write_grasp_gif(ksm: dict, designs: dict, name: str, distal_length: float, folder: Path) -> None:
@@ -131,32 +166,19 @@ def write_grasp_gif(ksm: dict, designs: dict, name: str, distal_length: float, f
     F.animate_grasp(ksm[name], designs[name], folder / "grasp.gif", distal_length=distal_length)
 
 
-def write_pdf_and_gif(makers: dict, data: ReportData, folder: Path, child: bool = False,
-                      gif: bool = True) -> None:
-    """``figures.pdf`` (``write_pdf``) and, with ``gif``, ``grasp.gif`` in ``folder``;
-    ``child``: in a forked process (``core.processes.quiet_child``)."""
-    from core.processes import quiet_child
-
-    if child:
-        quiet_child()
-
-    write_pdf(makers, folder / "figures.pdf")
-    if gif:
-        write_grasp_gif(data.ksm, data.designs, data.figure_mechanism, data.distal_length, folder)
-
-
-class KsmFigures:
-    """The KSM figures (``KSM_FIGURES``, PNG + SVG) and ``grasp.gif``, drawn by a forked
-    child from the KSM datasets while this process runs the error study.
+class FigureChild:
+    """Every figure of the page (PNG + SVG) and ``figures.pdf``, drawn by a forked child:
+    the KSM figures (``KSM_FIGURES``) as soon as their datasets are written (while this
+    process runs the error study), the others once ``send`` hands it the report's data.
 
     ``start(ksm_files)`` (``gather``'s ``ksm_written``) forks the child, which reads the
-    datasets as ``read_data`` does and draws into a folder of its own in ``out_dir``;
+    KSM datasets as ``read_data`` does and draws into a folder of its own in ``out_dir``;
     ``collect`` waits for it and moves the files into the report's folder; ``close``
     ends a child still running and removes its folder."""
 
     def __init__(self, config, out_dir: Path):
         self.config, self.out_dir = config, Path(out_dir)
-        self.child, self.folder = None, None
+        self.child, self.folder, self.data_pipe = None, None, None
 
     def start(self, ksm_files) -> None:
         import os
@@ -169,31 +191,41 @@ class KsmFigures:
             return
         # Named as a staging folder: left by a process that died, the next run removes it.
         self.folder = Path(tempfile.mkdtemp(prefix=f"{STAGE_PREFIX}{os.getpid()}-", dir=self.out_dir))
-        self.child = fork_context().Process(target=self._draw, args=(list(ksm_files),),
-                                            name="finger-report-ksm-figures")
+        receiver, self.data_pipe = fork_context().Pipe(duplex=False)
+        self.child = fork_context().Process(target=self._draw, args=(list(ksm_files), receiver),
+                                            name="finger-report-figures")
         self.child.start()
+        receiver.close()
 
-    def _draw(self, ksm_files) -> None:
+    def _draw(self, ksm_files, receiver) -> None:
         from core.processes import quiet_child
         from core.report.data import read_ksm
 
         quiet_child()
+        self.data_pipe.close()
         config = self.config
         name = figure_mechanism(config)
         ksm, designs = read_ksm(config, self.out_dir, ksm_files)
-        distal_length = config.mechanisms[name].drawing.n
-        write_images(ksm_figure_makers(ksm, designs, name, distal_length), self.folder)
-        write_grasp_gif(ksm, designs, name, distal_length, self.folder)
+        with PagedFigures(self.folder, FIGURES) as paged:
+            for stem, make in ksm_figure_makers(ksm, designs, name, config.mechanisms[name].drawing.n).items():
+                paged.write(stem, make())
+            write_figures(figure_makers(receiver.recv()), paged)
 
     @property
     def started(self) -> bool:
         return self.child is not None
 
+    def send(self, data: ReportData) -> None:
+        """Hand the child the report's data (``read_data``): it draws the other figures."""
+        if self.started:
+            self.data_pipe.send(data)
+            self.data_pipe.close()
+
     def collect(self, folder: Path) -> None:
         """Wait for the child, then move its files into ``folder``."""
         from core.processes import joined
 
-        joined(self.child, "drawing the KSM figures failed in their process")
+        joined(self.child, "drawing the figures failed in their process")
         for path in sorted(self.folder.iterdir()):
             path.replace(folder / path.name)
 
@@ -208,42 +240,27 @@ class KsmFigures:
 
 
 def make_figures(data: ReportData, folder: Path, progress: Progress | None = None,
-                 ksm_figures: KsmFigures | None = None) -> dict[str, list[str]]:
+                 figure_child: FigureChild | None = None) -> dict[str, list[str]]:
     """Write every figure into ``folder`` (PNG + SVG each, figures.pdf, grasp.gif).
     Returns stem -> file names written.
 
-    With two CPUs (``core.processes.fork_workers``) a forked child draws the PDF pages
-    and the GIF while this process draws the PNG and SVG files: the same files as
-    drawing them all here. ``ksm_figures``, if started, has drawn the KSM figures and
-    the GIF already; they are moved in."""
-    from core.processes import fork_context, fork_workers, joined, stopped
-
+    ``figure_child``, if started and sent the data, draws the figures and the PDF
+    while this process draws the GIF; they are moved in. Otherwise all are drawn here."""
     makers = figure_makers(data)
-    early = ksm_figures is not None and ksm_figures.started
-    child = None
-    if fork_workers() > 1:
-        child = fork_context().Process(target=write_pdf_and_gif,
-                                       args=(makers, data, folder, True, not early),
-                                       name="finger-report-pdf-gif")
-        child.start()
-    try:
-        write_images({k: v for k, v in makers.items() if not (early and k in KSM_FIGURES)},
-                     folder, progress)
-        if early:
-            ksm_figures.collect(folder)
-            for stem in KSM_FIGURES:
-                _tick(progress, stem)
-        if child is None:
-            write_pdf_and_gif(makers, data, folder, gif=not early)
-        else:
-            joined(child, "drawing figures.pdf and grasp.gif failed in its process")
-    finally:
-        stopped(child)
+    in_child = figure_child is not None and figure_child.started
+    if not in_child:
+        with PagedFigures(folder, makers) as paged:
+            write_figures(makers, paged, progress)
+    write_grasp_gif(data.ksm, data.designs, data.figure_mechanism, data.distal_length, folder)
     _tick(progress, "grasp.gif")
-    _tick(progress, "figures.pdf")
+    if in_child:
+        figure_child.collect(folder)
+        for stem in makers:
+            _tick(progress, stem)
+    _tick(progress, PDF_NAME)
     written = {stem: [f"{stem}.png", f"{stem}.svg"] for stem in makers}
     written["grasp"] = ["grasp.gif"]
-    written["pdf"] = ["figures.pdf"]
+    written["pdf"] = [PDF_NAME]
     return written
 
 
@@ -295,16 +312,18 @@ def build_report(config_path, out_dir, progress: Progress | None = None, *,
 
     config = load_config(config_path)
     out_dir = Path(out_dir)
-    ksm_figures = KsmFigures(config, out_dir)
+    figure_child = FigureChild(config, out_dir)
     try:
+        # The child draws the KSM figures while the error study runs, then the others
+        # while the checks and the GIF are made here.
         data = gather(config, out_dir, overwrite=overwrite, progress=progress,
-                      ksm_written=ksm_figures.start)
+                      ksm_written=figure_child.start, data_read=figure_child.send)
         run_checks(data)
         _tick(progress, "checks")
-        return write_report(out_dir, data, progress, figures=partial(make_figures, ksm_figures=ksm_figures),
+        return write_report(out_dir, data, progress, figures=partial(make_figures, figure_child=figure_child),
                             facts=collect_facts, tables=make_tables, html=render_html)
     finally:
-        ksm_figures.close()
+        figure_child.close()
 
 
 def write_report(out_dir: Path, data, progress: Progress | None, *, figures, facts, tables, html) -> Path:

@@ -30,7 +30,7 @@ import numpy as np
 
 from core.report import validation
 from core.report.build import (
-    CSS, FIGURE_DPI, Progress, _e, _figure, _table, _tick, release_free_memory, reusable_files, write_report,
+    CSS, Progress, _e, _figure, _table, _tick, release_free_memory, reusable_files, write_report,
 )
 
 DEG = 180.0 / np.pi
@@ -323,11 +323,9 @@ def make_tables(data: LinkageReportData, facts) -> dict:
 def make_figures(data: LinkageReportData, folder: Path, progress: Progress | None = None) -> dict:
     """Write every figure into ``folder`` (PNG + SVG, figures.pdf, a GIF per mechanism).
     Returns stem -> file names written."""
-    from matplotlib.backends.backend_pdf import PdfPages
-
-    from core.report import linkage_figures as L
-    from core.report.figures import close
     from core.model.linkage import layout
+    from core.report import linkage_figures as L
+    from core.report.build import PagedFigures, write_figures
 
     cfg = data.config
     cmd = cfg.command
@@ -353,22 +351,13 @@ def make_figures(data: LinkageReportData, folder: Path, progress: Progress | Non
                                                                      title=f"Closing sequence: {m}")
     if data.validation:
         makers[validation.STEM] = validation.figure_maker(data.validation)
-    written = {}
-    with PdfPages(folder / "figures.pdf", metadata={"Title": "finger linkage report figures",
-                                                    "CreationDate": None}) as pdf:
-        for stem, make in makers.items():
-            fig = make()
-            fig.savefig(folder / f"{stem}.png", dpi=FIGURE_DPI)
-            fig.set_layout_engine("none")  # settled by the first save (as build.make_figures)
-            fig.savefig(folder / f"{stem}.svg", metadata={"Date": None})
-            pdf.savefig(fig)
-            close(fig)
-            written[stem] = [f"{stem}.png", f"{stem}.svg"]
-            _tick(progress, stem)
-        for m in cfg.mechanisms:
-            L.animate_linkage(cfg.mechanisms[m], data.ksm[m].rows, folder / gif_name(m))
-            written[gif_name(m)] = [gif_name(m)]
-            _tick(progress, gif_name(m))
+    written = {stem: [f"{stem}.png", f"{stem}.svg"] for stem in makers}
+    with PagedFigures(folder, makers, title="finger linkage report figures") as paged:
+        write_figures(makers, paged, progress)
+    for m in cfg.mechanisms:
+        L.animate_linkage(cfg.mechanisms[m], data.ksm[m].rows, folder / gif_name(m))
+        written[gif_name(m)] = [gif_name(m)]
+        _tick(progress, gif_name(m))
     written["pdf"] = ["figures.pdf"]
     _tick(progress, "figures.pdf")
     return written
