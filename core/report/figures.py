@@ -16,6 +16,10 @@ import matplotlib
 
 matplotlib.use("Agg")  # files only, no display: must precede pyplot
 matplotlib.rcParams["svg.hashsalt"] = "finger"  # stable SVG ids: same data, same file
+# Titles at the top of their axes (matplotlib's place when nothing overlaps there, as in
+# every figure here), not placed anew at each draw: placing one measures every tick
+# label of its axes.
+matplotlib.rcParams["axes.titley"] = 1.0
 
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
