@@ -324,6 +324,7 @@ def make_figures(data: LinkageReportData, folder: Path, progress: Progress | Non
     """Write every figure into ``folder`` (PNG + SVG, figures.pdf, a GIF per mechanism).
     Returns stem -> file names written."""
     from core.model.linkage import layout
+    from core.processes import fork_context, fork_workers, joined, quiet_child, stopped
     from core.report import linkage_figures as L
     from core.report.build import PagedFigures, write_figures
 
@@ -351,11 +352,29 @@ def make_figures(data: LinkageReportData, folder: Path, progress: Progress | Non
                                                                      title=f"Closing sequence: {m}")
     if data.validation:
         makers[validation.STEM] = validation.figure_maker(data.validation)
+
+    def write_gifs(child=False):
+        if child:
+            quiet_child()
+        for m in cfg.mechanisms:
+            L.animate_linkage(cfg.mechanisms[m], data.ksm[m].rows, folder / gif_name(m))
+
+    # With two CPUs a forked child draws the GIFs while this process draws the figures.
+    child = None
+    if fork_workers() > 1:
+        child = fork_context().Process(target=write_gifs, args=(True,), name="finger-linkage-report-gifs")
+        child.start()
+    try:
+        with PagedFigures(folder, makers, title="finger linkage report figures") as paged:
+            write_figures(makers, paged, progress)
+        if child is None:
+            write_gifs()
+        else:
+            joined(child, "drawing the GIFs failed in their process")
+    finally:
+        stopped(child)
     written = {stem: [f"{stem}.png", f"{stem}.svg"] for stem in makers}
-    with PagedFigures(folder, makers, title="finger linkage report figures") as paged:
-        write_figures(makers, paged, progress)
     for m in cfg.mechanisms:
-        L.animate_linkage(cfg.mechanisms[m], data.ksm[m].rows, folder / gif_name(m))
         written[gif_name(m)] = [gif_name(m)]
         _tick(progress, gif_name(m))
     written["pdf"] = ["figures.pdf"]
