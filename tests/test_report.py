@@ -385,9 +385,10 @@ def test_envelope_keeps_extremes():
 
 
 def test_figures_drawn_in_the_child_are_those_drawn_here(built, tmp_path):
-    """Every figure and figures.pdf (drawn by a forked child, the KSM figures while the
-    error study ran, on two CPUs) are the bytes this process draws from the same
-    datasets in page order."""
+    """Every figure, figures.pdf and grasp.gif (on two CPUs, the KSM figures, the GIF and
+    every page drawn by a forked child, the KSM ones while the error study ran, the
+    others' pages from the figures this process drew and sent it) are the bytes one
+    process draws from the same datasets in page order."""
     from core.report.data import needed_files, read_data
 
     cfg = load_config(built["config"])
@@ -395,7 +396,8 @@ def test_figures_drawn_in_the_child_are_those_drawn_here(built, tmp_path):
     makers = build.figure_makers(data)
     with build.PagedFigures(tmp_path, makers) as paged:
         build.write_figures(makers, paged)
-    files = [build.PDF_NAME, *(f"{stem}.{ext}" for stem in makers for ext in ("png", "svg"))]
+    build.write_grasp_gif(data.ksm, data.designs, data.figure_mechanism, data.distal_length, tmp_path)
+    files = [build.PDF_NAME, "grasp.gif", *(f"{stem}.{ext}" for stem in makers for ext in ("png", "svg"))]
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(files)
     for f in files:
         assert (tmp_path / f).read_bytes() == (built["page"].parent / f).read_bytes(), f
@@ -411,6 +413,8 @@ def test_figure_child_that_fails_is_an_error_and_leaves_nothing(tmp_path):
     child.start([f"missing_{m}.parquet" for m in cfg.mechanisms])  # the child cannot read them
     try:
         with pytest.raises(RuntimeError, match="drawing the figures failed in their process"):
+            child.send_pages(build.FIGURES)  # to a child alive or already ended: the same error
+            child.send_end()
             child.collect(tmp_path)
     finally:
         child.close()

@@ -94,8 +94,18 @@ def figure_makers(data: ReportData) -> dict:
 PDF_NAME = "figures.pdf"
 
 
+def save_images(stem: str, fig, folder: Path) -> None:
+    """``fig`` as ``folder/<stem>.png`` (``FIGURE_DPI``) and ``<stem>.svg``; its layout is
+    settled (no layout engine) from then on."""
+    fig.savefig(folder / f"{stem}.png", dpi=FIGURE_DPI)
+    # The layout is settled by the first save; solving it again for the SVG and the
+    # PDF page would only repeat the text measurements.
+    fig.set_layout_engine("none")
+    fig.savefig(folder / f"{stem}.svg", metadata={"Date": None})
+
+
 class PagedFigures:
-    """Figures saved as ``<stem>.png`` (``FIGURE_DPI``) and ``<stem>.svg`` in ``folder`` and
+    """Figures saved as ``<stem>.png`` and ``<stem>.svg`` in ``folder`` (``save_images``) and
     as the pages of the PDF ``folder/PDF_NAME`` in the order ``pages`` (stems), each page
     from the figure its PNG was drawn from, in the layout that save settled. A figure
     written before its page's turn stays open until the pages ahead of it are written;
@@ -110,7 +120,7 @@ class PagedFigures:
 
     @property
     def written(self) -> set:
-        """The stems whose PNG and SVG are written."""
+        """The stems written: their page, or the figure held for it."""
         return set(self.pages[:self.paged]) | set(self.held)
 
     def expect(self, pages) -> None:
@@ -120,15 +130,13 @@ class PagedFigures:
             raise ValueError(f"page order {pages} does not continue {self.pages}")
         self.pages = pages
 
-    def write(self, stem: str, fig) -> None:
-        """``fig`` as ``stem``'s PNG and SVG, and its page once its turn comes."""
+    def write(self, stem: str, fig, images: bool = True) -> None:
+        """``fig`` as ``stem``'s PNG and SVG (``save_images``; without ``images``, they are
+        saved already), and its page once its turn comes."""
         from core.report.figures import close
 
-        fig.savefig(self.folder / f"{stem}.png", dpi=FIGURE_DPI)
-        # The layout is settled by the first save; solving it again for the SVG and
-        # the page would only repeat the text measurements.
-        fig.set_layout_engine("none")
-        fig.savefig(self.folder / f"{stem}.svg", metadata={"Date": None})
+        if images:
+            save_images(stem, fig, self.folder)
         self.held[stem] = fig
         while self.paged < len(self.pages) and self.pages[self.paged] in self.held:
             page = self.held.pop(self.pages[self.paged])
@@ -167,18 +175,20 @@ def write_grasp_gif(ksm: dict, designs: dict, name: str, distal_length: float, f
 
 
 class FigureChild:
-    """Every figure of the page (PNG + SVG) and ``figures.pdf``, drawn by a forked child:
-    the KSM figures (``KSM_FIGURES``) as soon as their datasets are written (while this
-    process runs the error study), the others once ``send`` hands it the report's data.
+    """``figures.pdf``, the KSM figures (``KSM_FIGURES``, PNG + SVG) and ``grasp.gif``, drawn
+    by a forked child while this process runs the error study; the other figures' pages
+    once this process, having drawn them (``make_figures``), sends them (``send_figure``).
 
     ``start(ksm_files)`` (``gather``'s ``ksm_written``) forks the child, which reads the
     KSM datasets as ``read_data`` does and draws into a folder of its own in ``out_dir``;
     ``collect`` waits for it and moves the files into the report's folder; ``close``
     ends a child still running and removes its folder."""
 
+    FAILED = "drawing the figures failed in their process"
+
     def __init__(self, config, out_dir: Path):
         self.config, self.out_dir = config, Path(out_dir)
-        self.child, self.folder, self.data_pipe = None, None, None
+        self.child, self.folder, self.figures_pipe = None, None, None
 
     def start(self, ksm_files) -> None:
         import os
@@ -191,7 +201,7 @@ class FigureChild:
             return
         # Named as a staging folder: left by a process that died, the next run removes it.
         self.folder = Path(tempfile.mkdtemp(prefix=f"{STAGE_PREFIX}{os.getpid()}-", dir=self.out_dir))
-        receiver, self.data_pipe = fork_context().Pipe(duplex=False)
+        receiver, self.figures_pipe = fork_context().Pipe(duplex=False)
         self.child = fork_context().Process(target=self._draw, args=(list(ksm_files), receiver),
                                             name="finger-report-figures")
         self.child.start()
@@ -202,30 +212,67 @@ class FigureChild:
         from core.report.data import read_ksm
 
         quiet_child()
-        self.data_pipe.close()
+        self.figures_pipe.close()
         config = self.config
         name = figure_mechanism(config)
         ksm, designs = read_ksm(config, self.out_dir, ksm_files)
+        distal_length = config.mechanisms[name].drawing.n
         with PagedFigures(self.folder, FIGURES) as paged:
-            for stem, make in ksm_figure_makers(ksm, designs, name, config.mechanisms[name].drawing.n).items():
+            for stem, make in ksm_figure_makers(ksm, designs, name, distal_length).items():
                 paged.write(stem, make())
-            write_figures(figure_makers(receiver.recv()), paged)
+            write_grasp_gif(ksm, designs, name, distal_length, self.folder)
+            paged.expect(receiver.recv())
+            for stem in iter(receiver.recv, None):
+                paged.write(stem, self._unpickled(stem), images=False)
 
     @property
     def started(self) -> bool:
         return self.child is not None
 
-    def send(self, data: ReportData) -> None:
-        """Hand the child the report's data (``read_data``): it draws the other figures."""
-        if self.started:
-            self.data_pipe.send(data)
-            self.data_pipe.close()
+    def send_pages(self, stems) -> None:
+        """The page order of figures.pdf (stems), sent first."""
+        self._send(list(stems))
+
+    def send_figure(self, stem: str, fig) -> None:
+        """``fig`` of ``stem``, its PNG and SVG saved (``save_images``), for its page:
+        pickled (the same page as drawn here) into a file of the child's folder, so that
+        this process goes on drawing whether or not the child is ready to read it."""
+        import pickle
+
+        with open(self._pickled(stem), "wb") as f:
+            pickle.dump(fig, f, protocol=pickle.HIGHEST_PROTOCOL)
+        self._send(stem)
+
+    def send_end(self) -> None:
+        """No more figures: the child closes figures.pdf."""
+        self._send(None)
+
+    def _send(self, message) -> None:
+        from core.processes import joined
+
+        try:
+            self.figures_pipe.send(message)
+        except BrokenPipeError:  # the child ended: say why
+            joined(self.child, self.FAILED)
+            raise
+
+    def _pickled(self, stem: str) -> Path:
+        return self.folder / f".{stem}.figure.pickle"
+
+    def _unpickled(self, stem: str):
+        import pickle
+
+        path = self._pickled(stem)
+        with open(path, "rb") as f:
+            fig = pickle.load(f)
+        path.unlink()
+        return fig
 
     def collect(self, folder: Path) -> None:
         """Wait for the child, then move its files into ``folder``."""
         from core.processes import joined
 
-        joined(self.child, "drawing the figures failed in their process")
+        joined(self.child, self.FAILED)
         for path in sorted(self.folder.iterdir()):
             path.replace(folder / path.name)
 
@@ -235,6 +282,8 @@ class FigureChild:
         from core.processes import stopped
 
         stopped(self.child)
+        if self.figures_pipe is not None:
+            self.figures_pipe.close()
         if self.folder is not None:
             shutil.rmtree(self.folder, ignore_errors=True)
 
@@ -244,19 +293,28 @@ def make_figures(data: ReportData, folder: Path, progress: Progress | None = Non
     """Write every figure into ``folder`` (PNG + SVG each, figures.pdf, grasp.gif).
     Returns stem -> file names written.
 
-    ``figure_child``, if started and sent the data, draws the figures and the PDF
-    while this process draws the GIF; they are moved in. Otherwise all are drawn here."""
+    ``figure_child``, if started, has drawn the KSM figures and the GIF and holds
+    figures.pdf: the others are drawn here and sent to it for their pages, then its
+    files are moved in. Otherwise all are drawn here."""
+    from core.report.figures import close
+
     makers = figure_makers(data)
-    in_child = figure_child is not None and figure_child.started
-    if not in_child:
+    if figure_child is not None and figure_child.started:
+        figure_child.send_pages(makers)
+        for stem, make in makers.items():
+            if stem not in KSM_FIGURES:
+                fig = make()
+                save_images(stem, fig, folder)
+                figure_child.send_figure(stem, fig)
+                close(fig)
+            _tick(progress, stem)
+        figure_child.send_end()
+        figure_child.collect(folder)
+    else:
         with PagedFigures(folder, makers) as paged:
             write_figures(makers, paged, progress)
-    write_grasp_gif(data.ksm, data.designs, data.figure_mechanism, data.distal_length, folder)
+        write_grasp_gif(data.ksm, data.designs, data.figure_mechanism, data.distal_length, folder)
     _tick(progress, "grasp.gif")
-    if in_child:
-        figure_child.collect(folder)
-        for stem in makers:
-            _tick(progress, stem)
     _tick(progress, PDF_NAME)
     written = {stem: [f"{stem}.png", f"{stem}.svg"] for stem in makers}
     written["grasp"] = ["grasp.gif"]
@@ -314,10 +372,8 @@ def build_report(config_path, out_dir, progress: Progress | None = None, *,
     out_dir = Path(out_dir)
     figure_child = FigureChild(config, out_dir)
     try:
-        # The child draws the KSM figures while the error study runs, then the others
-        # while the checks and the GIF are made here.
         data = gather(config, out_dir, overwrite=overwrite, progress=progress,
-                      ksm_written=figure_child.start, data_read=figure_child.send)
+                      ksm_written=figure_child.start)
         run_checks(data)
         _tick(progress, "checks")
         return write_report(out_dir, data, progress, figures=partial(make_figures, figure_child=figure_child),

@@ -443,7 +443,7 @@ def write_gif(fig, path: Path, moving: list, frames, *, fps: float, dpi: float) 
     that still image back and draws the layer on top of it (blitting in the Agg
     canvas). Only the layer's artists differ from a full draw of the frame: they lie
     above the axes' grid lines and spines, which a full draw puts above artists of
-    zorder below 1.5 and 2.5."""
+    zorder below 1.5 and 2.5. The frames are opaque (RGB: the figures' background is)."""
     from PIL import Image
 
     layer = redrawn_layer(moving)
