@@ -413,8 +413,7 @@ def test_figure_child_that_fails_is_an_error_and_leaves_nothing(tmp_path):
     child.start([f"missing_{m}.parquet" for m in cfg.mechanisms])  # the child cannot read them
     try:
         with pytest.raises(RuntimeError, match="drawing the figures failed in their process"):
-            child.send_pages(build.FIGURES)  # to a child alive or already ended: the same error
-            child.send_end()
+            child.send_end()  # to a child alive or already ended: the same error
             child.collect(tmp_path)
     finally:
         child.close()

@@ -49,6 +49,8 @@ def finger_poses(df) -> list[dict]:
 
 #: The figures drawn from the KSM datasets alone (``ksm_figure_makers``).
 KSM_FIGURES = ("fig4", "fig5", "finger", "margins")
+#: The figures ``FigureChild`` draws: the KSM ones and, once handed the data, Fig. 6.
+CHILD_FIGURES = (*KSM_FIGURES, "fig6")
 
 
 def ksm_figure_makers(ksm: dict, designs: dict, name: str, distal_length: float) -> dict:
@@ -175,9 +177,10 @@ def write_grasp_gif(ksm: dict, designs: dict, name: str, distal_length: float, f
 
 
 class FigureChild:
-    """``figures.pdf``, the KSM figures (``KSM_FIGURES``, PNG + SVG) and ``grasp.gif``, drawn
-    by a forked child while this process runs the error study; the other figures' pages
-    once this process, having drawn them (``make_figures``), sends them (``send_figure``).
+    """``figures.pdf`` and the figures of ``CHILD_FIGURES`` (PNG + SVG) and ``grasp.gif``,
+    drawn by a forked child: the KSM figures and the GIF while this process runs the
+    error study, Fig. 6 once it is handed the data (``send_data``), and the pages of the
+    figures this process draws meanwhile and sends (``send_figure``, ``make_figures``).
 
     ``start(ksm_files)`` (``gather``'s ``ksm_written``) forks the child, which reads the
     KSM datasets as ``read_data`` does and draws into a folder of its own in ``out_dir``;
@@ -220,8 +223,16 @@ class FigureChild:
         with PagedFigures(self.folder, FIGURES) as paged:
             for stem, make in ksm_figure_makers(ksm, designs, name, distal_length).items():
                 paged.write(stem, make())
-            write_grasp_gif(ksm, designs, name, distal_length, self.folder)
-            paged.expect(receiver.recv())
+            # The GIF while the data are not here yet, else after Fig. 6, whose page the
+            # pages after it wait for.
+            gif_first = not receiver.poll()
+            if gif_first:
+                write_grasp_gif(ksm, designs, name, distal_length, self.folder)
+            makers = figure_makers(self._unpickled(receiver.recv()))
+            write_figures({stem: make for stem, make in makers.items() if stem in CHILD_FIGURES}, paged)
+            if not gif_first:
+                write_grasp_gif(ksm, designs, name, distal_length, self.folder)
+            paged.expect(makers)
             for stem in iter(receiver.recv, None):
                 paged.write(stem, self._unpickled(stem), images=False)
 
@@ -229,19 +240,15 @@ class FigureChild:
     def started(self) -> bool:
         return self.child is not None
 
-    def send_pages(self, stems) -> None:
-        """The page order of figures.pdf (stems), sent first."""
-        self._send(list(stems))
+    def send_data(self, data: ReportData) -> None:
+        """The report's data (``read_data``), sent first: the child draws Fig. 6 from them."""
+        if self.started:
+            self._send(self._pickle("data", data))
 
     def send_figure(self, stem: str, fig) -> None:
-        """``fig`` of ``stem``, its PNG and SVG saved (``save_images``), for its page:
-        pickled (the same page as drawn here) into a file of the child's folder, so that
-        this process goes on drawing whether or not the child is ready to read it."""
-        import pickle
-
-        with open(self._pickled(stem), "wb") as f:
-            pickle.dump(fig, f, protocol=pickle.HIGHEST_PROTOCOL)
-        self._send(stem)
+        """``fig`` of ``stem``, its PNG and SVG saved (``save_images``), for its page (the
+        same page as drawn here)."""
+        self._send(self._pickle(stem, fig))
 
     def send_end(self) -> None:
         """No more figures: the child closes figures.pdf."""
@@ -256,17 +263,26 @@ class FigureChild:
             joined(self.child, self.FAILED)
             raise
 
-    def _pickled(self, stem: str) -> Path:
-        return self.folder / f".{stem}.figure.pickle"
-
-    def _unpickled(self, stem: str):
+    def _pickle(self, name: str, obj) -> str:
+        """``obj`` pickled into a file of the child's folder (so that this process goes on
+        whether or not the child is ready to read it); returns ``name``, the message."""
         import pickle
 
-        path = self._pickled(stem)
+        with open(self._pickled(name), "wb") as f:
+            pickle.dump(obj, f, protocol=pickle.HIGHEST_PROTOCOL)
+        return name
+
+    def _pickled(self, name: str) -> Path:
+        return self.folder / f".{name}.pickle"
+
+    def _unpickled(self, name: str):
+        import pickle
+
+        path = self._pickled(name)
         with open(path, "rb") as f:
-            fig = pickle.load(f)
+            obj = pickle.load(f)
         path.unlink()
-        return fig
+        return obj
 
     def collect(self, folder: Path) -> None:
         """Wait for the child, then move its files into ``folder``."""
@@ -293,16 +309,15 @@ def make_figures(data: ReportData, folder: Path, progress: Progress | None = Non
     """Write every figure into ``folder`` (PNG + SVG each, figures.pdf, grasp.gif).
     Returns stem -> file names written.
 
-    ``figure_child``, if started, has drawn the KSM figures and the GIF and holds
+    ``figure_child``, if started and sent the data, draws ``CHILD_FIGURES``, the GIF and
     figures.pdf: the others are drawn here and sent to it for their pages, then its
     files are moved in. Otherwise all are drawn here."""
     from core.report.figures import close
 
     makers = figure_makers(data)
     if figure_child is not None and figure_child.started:
-        figure_child.send_pages(makers)
         for stem, make in makers.items():
-            if stem not in KSM_FIGURES:
+            if stem not in CHILD_FIGURES:
                 fig = make()
                 save_images(stem, fig, folder)
                 figure_child.send_figure(stem, fig)
@@ -373,7 +388,7 @@ def build_report(config_path, out_dir, progress: Progress | None = None, *,
     figure_child = FigureChild(config, out_dir)
     try:
         data = gather(config, out_dir, overwrite=overwrite, progress=progress,
-                      ksm_written=figure_child.start)
+                      ksm_written=figure_child.start, data_read=figure_child.send_data)
         run_checks(data)
         _tick(progress, "checks")
         return write_report(out_dir, data, progress, figures=partial(make_figures, figure_child=figure_child),

@@ -121,11 +121,13 @@ def planned_steps(config: StudyConfig, out_dir: Path) -> int:
 
 
 def gather(config: StudyConfig, out_dir: Path, *, overwrite: bool = False,
-           progress: Progress | None = None, ksm_written: Callable | None = None) -> ReportData:
+           progress: Progress | None = None, ksm_written: Callable | None = None,
+           data_read: Callable | None = None) -> ReportData:
     """The report's data: reuse the runs of ``out_dir`` made from this config, run
     the missing studies there, then read every needed Parquet file.
     ``ksm_written(ksm_files)``: called once the KSM datasets are in ``out_dir``,
-    before the error study runs (when it has to)."""
+    before the error study runs (when it has to); ``data_read(data)``: called with the
+    data as soon as they are read."""
     from core import kernels
     from core.runs import compile_in_children
     from core.study_output import error_study, sweep_study
@@ -157,6 +159,8 @@ def gather(config: StudyConfig, out_dir: Path, *, overwrite: bool = False,
                             variant_runs=False)
     release_free_memory()  # the studies' arrays, before the datasets are read back
     data = read_data(config, out_dir, ksm_files, err_files, reused=set(fresh))
+    if data_read is not None:
+        data_read(data)
     release_free_memory()  # reading Parquet leaves as much again in temporaries
     _tick(progress, "read datasets")
     return data
