@@ -202,6 +202,9 @@ class FigureChild:
 
         if fork_workers() < 2:
             return
+        # Imported once for both processes: this one draws figures afterwards too.
+        import core.report.figures  # noqa: F401
+
         # Named as a staging folder: left by a process that died, the next run removes it.
         self.folder = Path(tempfile.mkdtemp(prefix=f"{STAGE_PREFIX}{os.getpid()}-", dir=self.out_dir))
         receiver, self.figures_pipe = fork_context().Pipe(duplex=False)
