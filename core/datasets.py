@@ -374,7 +374,8 @@ def write_tables(path: str | Path, tables, final_metadata=None) -> int:
                 schema = table.schema
             if writing is not None:
                 writing.result()
-            writing = _ThreadCall(writer.write_table, table)
+            writing = _ThreadCall(writer.write_table, table)  # held before it starts
+            writing.start()
             rows += table.num_rows
         if writing is not None:
             writing.result()
@@ -384,34 +385,59 @@ def write_tables(path: str | Path, tables, final_metadata=None) -> int:
             writer.add_key_value_metadata({**meta, b"ARROW:schema": arrow_schema})
     finally:
         if writing is not None:
-            writing.wait()
+            writing.abandon()
         if writer is not None:
             writer.close()
     return rows
 
 
 class _ThreadCall:
-    """``fn(*args)`` running in a thread of its own; ``result`` waits for it and raises
-    what it raised, ``wait`` only waits."""
+    """``fn(*args)`` in a thread of its own, once ``start`` is called; ``result`` waits
+    for it and raises what it raised; ``abandon`` is for a caller that stops early.
+
+    A signal (Ctrl-C, SIGTERM) raises in the caller's thread at any point, also inside
+    ``start`` once the thread exists: the caller holds the call before it starts, and
+    ``abandon`` cancels it if ``fn`` has not begun, else waits for it to end, so that a
+    file is never closed while the thread still writes into it. The wait is on an
+    event the thread sets, not ``Thread.join``, which an interrupted join can leave
+    counting the thread as ended in Python 3.11."""
 
     def __init__(self, fn, *args):
         import threading
 
+        self._fn, self._args = fn, args
         self._error: BaseException | None = None
-        self._thread = threading.Thread(target=self._run, args=(fn, args), daemon=True)
+        self._lock = threading.Lock()
+        self._began = self._cancelled = False
+        self._done = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def start(self) -> None:
         self._thread.start()
 
-    def _run(self, fn, args):
+    def _run(self):
+        with self._lock:
+            if self._cancelled:
+                return
+            self._began = True
         try:
-            fn(*args)
+            self._fn(*self._args)
         except BaseException as exc:  # re-raised in the caller's thread by ``result``
             self._error = exc
+        finally:
+            self._done.set()
 
-    def wait(self) -> None:
-        self._thread.join()
+    def abandon(self) -> None:
+        """Cancel the call if ``fn`` has not begun, else wait for it to return."""
+        with self._lock:
+            if not self._began:
+                self._cancelled = True
+                return
+        self._done.wait()
 
     def result(self) -> None:
-        self.wait()
+        """Wait for ``fn`` (started) to return; raise what it raised."""
+        self._done.wait()
         if self._error is not None:
             error, self._error = self._error, None
             raise error

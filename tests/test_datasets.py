@@ -13,6 +13,7 @@ import json
 import math
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import jsonschema
@@ -304,6 +305,48 @@ def test_a_part_that_fails_while_written_or_made_stops_the_write(tmp_path):
     with pytest.raises(RuntimeError, match="second part"):
         datasets.write_tables(path, parts())
     assert pq.read_table(path)["a"].to_pylist() == [0.0, 1.0, 2.0]  # closed after the first
+
+
+def test_an_interrupt_while_a_part_is_written_waits_for_it_before_closing(tmp_path, monkeypatch):
+    """Ctrl-C (KeyboardInterrupt in the caller's thread) while the thread writes a part,
+    raised just after the thread started: the file is closed once that part is written,
+    and it holds every part begun (a file closed under the thread crashes the process)."""
+    import threading
+
+    import pyarrow as pa
+
+    writing, interrupted = threading.Event(), []
+    real_start = datasets._ThreadCall.start
+
+    def start_then_interrupt(call):
+        real_start(call)
+        if not interrupted:
+            interrupted.append(True)
+            writing.wait()  # the thread is inside write_table
+            raise KeyboardInterrupt
+
+    real_write = pq.ParquetWriter.write_table
+
+    def slow_write(writer, table, *args, **kwargs):
+        writing.set()
+        time.sleep(0.2)
+        return real_write(writer, table, *args, **kwargs)
+
+    monkeypatch.setattr(datasets._ThreadCall, "start", start_then_interrupt)
+    monkeypatch.setattr(pq.ParquetWriter, "write_table", slow_write)
+    path = tmp_path / "a.parquet"
+    with pytest.raises(KeyboardInterrupt):
+        datasets.write_tables(path, [pa.table({"a": np.arange(3.0)})] * 2)
+    assert pq.read_table(path)["a"].to_pylist() == [0.0, 1.0, 2.0]
+
+
+def test_an_abandoned_call_that_has_not_begun_never_runs():
+    ran = []
+    call = datasets._ThreadCall(ran.append, 1)
+    call.abandon()  # the interrupt came before the thread began
+    call.start()
+    call._thread.join()
+    assert ran == []
 
 
 def test_a_long_run_is_held_as_its_rows_only(paper, tmp_path, monkeypatch):
