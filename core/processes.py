@@ -2,8 +2,10 @@
 
 A forked child inherits the parent's memory (the run's arrays, the loaded kernels and
 modules) without pickling it, so a command can hand it a share of its work cheaply:
-``core.datasets`` builds a long recording's messages in two workers, the report draws
-its PDF pages and GIF in a child while it draws the PNG and SVG files. Where fork is
+``core.datasets`` builds a long recording's messages in two workers, an error study
+writes each long run's recording in a child (``ForkedCall``) while it computes and
+writes the rest, the report draws its PDF pages and GIF in a child while it draws the
+PNG and SVG files. Where fork is
 not available (or one CPU is), the work runs in the command's own process.
 """
 from __future__ import annotations
@@ -53,3 +55,61 @@ def stopped(child) -> None:
     if child is not None and child.is_alive():
         child.terminate()
         child.join()
+
+
+class ForkedCall:
+    """``fn(*args)`` computed in a forked child while this process goes on: the child
+    inherits this process's memory (the arguments are not pickled; the result is).
+    ``result`` waits for it and returns what it returned, or raises here what it
+    raised; ``stop`` ends it. Fork only where no other thread of this process is
+    running: a lock one holds would stay held in the child."""
+
+    def __init__(self, fn, args, failure: str):
+        self.failure = failure
+        self._receive, send = fork_context().Pipe(duplex=False)
+        self._child = fork_context().Process(target=_call_and_send, args=(fn, args, send),
+                                             daemon=True)
+        self._child.start()
+        send.close()
+
+    def result(self):
+        """What the call returned. What it raised is raised here (an exception that
+        cannot be pickled as a RuntimeError naming it); RuntimeError saying ``failure``
+        if the child ended without an answer (killed)."""
+        try:
+            returned, value = self._receive.recv()
+        except EOFError:
+            returned, value = None, None
+        finally:
+            self._receive.close()
+        self._child.join()
+        if returned is False:
+            raise value
+        joined(self._child, self.failure)
+        return value
+
+    @property
+    def pid(self) -> int:
+        return self._child.pid
+
+    def stop(self) -> None:
+        """End the child if it still runs (this process failed or was interrupted)."""
+        stopped(self._child)
+        self._receive.close()
+
+
+def _call_and_send(fn, args, connection) -> None:
+    """In the forked child: send (True, ``fn(*args)``), or (False, the exception it raised)."""
+    quiet_child()
+    try:
+        try:
+            outcome = (True, fn(*args))
+        except Exception as exc:  # noqa: BLE001 - raised again by the parent
+            outcome = (False, exc)
+        try:
+            connection.send(outcome)
+        except Exception as exc:  # noqa: BLE001 - what cannot be pickled, named
+            what = outcome[1] if outcome[0] is False else exc
+            connection.send((False, RuntimeError(f"{type(what).__name__}: {what}")))
+    finally:
+        connection.close()

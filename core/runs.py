@@ -605,7 +605,7 @@ def _runs_of_sweep(config, names, model, steps, exact, progress, variant, stream
 
 def run_error_study(config: StudyConfig, mechanism: str | None = None, steps=None,
                     progress: Progress | None = None, variants=None,
-                    variant_runs: bool = True) -> ErrorStudy:
+                    variant_runs: bool = True, computed=None, order=None) -> ErrorStudy:
     """Fig. 6: for each step [m] (default: the config's), the QSM and the exact KSM
     at every QSM point, with discrepancies, iterations and wall times.
 
@@ -615,18 +615,25 @@ def run_error_study(config: StudyConfig, mechanism: str | None = None, steps=Non
     exact KSM, wall time of the compiled stepping loop, median of
     ``variant_timing_repeats`` runs) is recorded too. ``variant_runs`` False keeps
     only the paper's QSM runs (the variants then appear in the summary only).
+
+    The runs are listed in the order of ``steps``, computed in the order of the
+    function ``order`` of the steps (default: as listed); ``computed`` (optional) is
+    called with each run as soon as it is computed, so that a caller can write it
+    while the others compute.
     """
 
     name, steps = plan_error_study(config, mechanism, steps)
     names = canonical_variants(variants if variants is not None else [PAPER_VARIANT])
     p = config.mechanisms[name].design.as_vector()
     warm = warm_up(p, names)
-    runs = []
-    for step in steps:
-        for run in run_qsm_variants(config, name, step, kept_variants(names, variant_runs)):
-            runs.append(run)
+    runs_of_step = {}
+    for step in (steps if order is None else order(steps)):
+        runs_of_step[step] = run_qsm_variants(config, name, step, kept_variants(names, variant_runs))
+        for run in runs_of_step[step]:
             tick(progress, run.name)
-    study = ErrorStudy(name, runs, warm, names)
+            if computed is not None:
+                computed(run)
+    study = ErrorStudy(name, [run for step in steps for run in runs_of_step[step]], warm, names)
     if variants is not None:
         _variant_study(config, name, steps, study)
         tick(progress, f"variants_{name}")

@@ -15,6 +15,7 @@ import platform
 import sys
 import time
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -112,21 +113,35 @@ def write_run(session, config: StudyConfig, run, study: str, machine: dict | Non
     ``core.runs.StreamedQSM``) in ``session``. The table is written first, part by
     part; the provenance, with the run's measured times, is made once it is written.
     ``config_yaml``: ``resolved_yaml(config)``, dumped once by a study of several runs."""
-    from core.datasets import write_mcap, write_parquet_chunks
-
     if config_yaml is None:
         config_yaml = resolved_yaml(config)
-    mech = config.mechanisms[run.mechanism]
     provenance = {}
 
     def run_provenance() -> dict:
-        run_info = {"kind": run.kind, "mechanism": run.mechanism, "model": run.model,
-                    "step_m": run.step, "rows": run.rows}
-        if run.kind == "qsm":
-            run_info["variant"] = run.variant
-        provenance.update(_provenance(config, study, {"run": run_info, "timings": run.timings(),
-                                                      "machine": machine or machine_info()}))
+        provenance.update(_run_provenance(config, study, run, machine))
         return provenance
+
+    session.add(*write_table(session, config, run, study, config_yaml, run_provenance))
+    name = f"{run.name}.mcap"
+    info = write_recording(session.stage(name), config, run, config_yaml, provenance)
+    session.add(name, _recording_entry(config, study, run, info))
+
+
+def _run_provenance(config: StudyConfig, study: str, run, machine: dict | None) -> dict:
+    """The provenance of one run's files: the study's, the run and its measured times."""
+    run_info = {"kind": run.kind, "mechanism": run.mechanism, "model": run.model,
+                "step_m": run.step, "rows": run.rows}
+    if run.kind == "qsm":
+        run_info["variant"] = run.variant
+    return _provenance(config, study, {"run": run_info, "timings": run.timings(),
+                                       "machine": machine or machine_info()})
+
+
+def write_table(session, config: StudyConfig, run, study: str, config_yaml: str,
+                provenance) -> tuple[str, dict]:
+    """Stage the Parquet table of one run; returns its name and manifest entry.
+    ``provenance``: a function returning it, called once the table is written."""
+    from core.datasets import write_parquet_chunks
 
     diagnostics = run.diagnostics.as_dict() if run.diagnostics is not None else None
     t0 = time.perf_counter()
@@ -134,20 +149,117 @@ def write_run(session, config: StudyConfig, run, study: str, machine: dict | Non
     measures = ErrorMeasures() if getattr(run, "reference", None) is not None else None
     chunks = run.column_chunks()
     write_parquet_chunks(session.stage(name), chunks if measures is None else _measured(chunks, measures),
-                         config_yaml=config_yaml, provenance=run_provenance, diagnostics=diagnostics)
+                         config_yaml=config_yaml, provenance=provenance, diagnostics=diagnostics)
     if measures is not None:
         run.errors = measures  # gathered from the parts as they were written
-    session.add(name, _entry(config, study, "parquet", run, write_s=time.perf_counter() - t0))
+    return name, _entry(config, study, "parquet", run, write_s=time.perf_counter() - t0)
+
+
+def write_recording(path: Path, config: StudyConfig, run, config_yaml: str, provenance: dict,
+                    workers: int | None = None) -> dict:
+    """Write the MCAP recording of one run at ``path``: what ``datasets.write_mcap``
+    returns, with the measured ``write_s`` [s]. ``workers``: ``write_mcap``'s."""
+    from core.datasets import write_mcap
+
     t0 = time.perf_counter()
-    name = f"{run.name}.mcap"
-    info = write_mcap(session.stage(name), run.frames(), mech.design.as_vector(),
+    mech = config.mechanisms[run.mechanism]
+    diagnostics = run.diagnostics.as_dict() if run.diagnostics is not None else None
+    info = write_mcap(path, run.frames(), mech.design.as_vector(),
                       config_yaml=config_yaml, config_text=config.text,
                       config_name=config.path.name, provenance=provenance,
                       distal_length=mech.drawing.n, tool=f"finger {tool_version()}",
-                      diagnostics=diagnostics)
-    session.add(name, _entry(config, study, "mcap", run, frames=info["frames"],
-                             stride=info["stride"], log_period_ns=info["log_period_ns"],
-                             write_s=time.perf_counter() - t0))
+                      diagnostics=diagnostics, workers=workers)
+    return {**info, "write_s": time.perf_counter() - t0}
+
+
+def _recording_entry(config: StudyConfig, study: str, run, info: dict) -> dict:
+    return _entry(config, study, "mcap", run, frames=info["frames"], stride=info["stride"],
+                  log_period_ns=info["log_period_ns"], write_s=info["write_s"])
+
+
+class ForkedRecordings:
+    """The MCAP recordings of a study's long runs, each written to its staged path by a
+    forked child (``core.processes.ForkedCall``) as soon as the run is computed, while
+    this process computes the next runs and writes the tables: a recording is most of
+    the cost of writing a run, and it needs nothing but the computed run.
+
+    ``start`` forks only with two CPUs or more, for a run of at least
+    ``datasets.PARALLEL_FRAMES`` rows, and while no other thread of this process runs
+    (the tables' writing threads have ended: a lock held by one would stay held in the
+    child); at most ``fork_workers()`` children at once. A child writes the recording
+    alone (``write_mcap`` with one worker): the same file as written here. Use as a
+    context manager: leaving it ends the children still running, and their files go
+    with the session's staging folder. ``entry`` waits for a run's child and raises if
+    it failed.
+    """
+
+    def __init__(self, session, config: StudyConfig, study: str, machine: dict, config_yaml: str):
+        self.session, self.config, self.study = session, config, study
+        self.machine, self.config_yaml = machine, config_yaml
+        self._children = {}  # run name -> ForkedCall
+        self._provenance = {}  # run name -> the provenance its recording carries
+        self._info = {}  # run name -> what its finished child returned
+
+    def __enter__(self) -> "ForkedRecordings":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for child in self._children.values():
+            child.stop()
+
+    def order(self, steps) -> list[float]:
+        """The QSM steps [m] in the order to compute their runs: those whose recordings
+        a child writes first, the shortest of them first, then the others. A recording
+        has at most about ``datasets.MAX_FRAMES`` frames whatever the run's length,
+        while a run's computing time grows with its rows: the child of a shorter long
+        run then writes while a longer one computes."""
+        from core.datasets import PARALLEL_FRAMES
+        from core.study_plan import qsm_points
+
+        rows = {step: len(qsm_points(self.config, step)) for step in steps}
+        return sorted(steps, key=lambda step: (rows[step] < PARALLEL_FRAMES, rows[step]))
+
+    def start(self, run) -> None:
+        """Write ``run``'s recording in a forked child, if it is worth one and one may fork."""
+        import threading
+
+        from core.datasets import PARALLEL_FRAMES
+        from core.processes import ForkedCall, fork_workers
+
+        workers = fork_workers()
+        if workers < 2 or run.rows < PARALLEL_FRAMES or threading.active_count() > 1:
+            return
+        running = [n for n in self._children if n not in self._info]
+        if len(running) >= workers:
+            self._finish(running[0])
+        provenance = self.provenance(run)
+        name = f"{run.name}.mcap"
+        self._children[run.name] = ForkedCall(
+            write_recording, (self.session.stage(name), self.config, run, self.config_yaml,
+                              provenance, 1),
+            failure=f"writing {name} failed in its process")
+
+    def provenance(self, run) -> dict:
+        """The provenance of ``run``'s files (its table's and its recording's)."""
+        if run.name not in self._provenance:
+            self._provenance[run.name] = _run_provenance(self.config, self.study, run, self.machine)
+        return self._provenance[run.name]
+
+    def _finish(self, name: str) -> None:
+        self._info[name] = self._children[name].result()
+
+    def entry(self, run) -> tuple[str, dict]:
+        """The name and manifest entry of ``run``'s recording: written by its child
+        (waited for), else written here now."""
+        name = f"{run.name}.mcap"
+        if run.name in self._children:
+            if run.name not in self._info:
+                self._finish(run.name)
+            info = self._info[run.name]
+        else:
+            info = write_recording(self.session.stage(name), self.config, run, self.config_yaml,
+                                   self.provenance(run))
+        return name, _recording_entry(self.config, self.study, run, info)
 
 
 def _measured(chunks, measures: ErrorMeasures):
@@ -225,13 +337,19 @@ def error_study(config: StudyConfig, out: str | os.PathLike, *, mechanism: str |
     study = {"study": "error-study", "kernels": kernel_mode, "config_path": str(config.path),
              "config_sha256": config.sha256, "tool_version": tool_version(),
              "created_utc": _now(), "machine": machine}
-    with OutputSession(Path(out), overwrite, study) as session:
+    config_yaml = resolved_yaml(config)
+    with OutputSession(Path(out), overwrite, study) as session, \
+            ForkedRecordings(session, config, "error-study", machine, config_yaml) as recordings:
         session.claim(files)
         compile_in_children(canonical_variants(variants if variants is not None else [PAPER_VARIANT]))
-        result = run_error_study(config, mechanism, steps, progress, variants, variant_runs)
-        config_yaml = resolved_yaml(config)
-        for run in result.runs:
-            write_run(session, config, run, "error-study", machine, config_yaml)
+        result = run_error_study(config, mechanism, steps, progress, variants, variant_runs,
+                                 computed=recordings.start, order=recordings.order)
+        tables = [write_table(session, config, run, "error-study", config_yaml,
+                              partial(recordings.provenance, run)) for run in result.runs]
+        # The recordings of the short runs are written here, the long ones' children waited for.
+        for run, table in zip(result.runs, tables):
+            session.add(*table)
+            session.add(*recordings.entry(run))
             tick(progress, f"wrote {run.name}")
         if result.paper_runs:
             _write_error_summary(session, config, result, machine, config_yaml)
