@@ -639,7 +639,10 @@ def literal_columns(columns: dict[str, np.ndarray]) -> dict[str, list[str]]:
     Python's shortest round-trip ``repr`` is most of the cost of writing a message, and
     many of a frame's numbers recur (constant points, zero forces before contact, the
     columns the state and stiffness messages share). Floats are told apart by their
-    bits, so 0.0 and -0.0 keep their own literals."""
+    bits, so 0.0 and -0.0 keep their own literals; ``core.model.float_text`` writes
+    the ``repr`` of the distinct ones."""
+    from core.model.float_text import json_literals
+
     out, floats = {}, {}
     for name, values in columns.items():
         values = np.asarray(values)
@@ -653,8 +656,7 @@ def literal_columns(columns: dict[str, np.ndarray]) -> dict[str, list[str]]:
         every = np.concatenate(list(floats.values()))
         bits, where = np.unique(every.view(np.int64), return_inverse=True)
         distinct = bits.view(np.float64)
-        text = np.array([repr(v) for v in distinct.tolist()], dtype=object)
-        text[~np.isfinite(distinct)] = "null"
+        text = np.array(json_literals(distinct), dtype=object)
         start = 0
         for name, values in floats.items():
             out[name] = text[where[start:start + values.size]].tolist()

@@ -282,10 +282,12 @@ def warm_up(p: np.ndarray, variants=(), qsm: bool = True) -> float:
         return 0.0
     from core.model.api import ksm_sweep, qsm_sweep
     from core.model.api_variants import qsm_variant_sweep
+    from core.model.float_text import json_literals
     from core.model.points import actuator_and_distal, stiffness_terms_rows
 
     t0 = time.perf_counter()
     grid = np.array([0.015, 0.0151, 0.0152])
+    json_literals(grid)  # the recordings' numbers (in forked children too: loaded once here)
     try:
         ksm = ksm_sweep(p, grid, exact=True)
         ksm_sweep(p, grid, exact=False)
