@@ -99,13 +99,14 @@ def _qsm_rows(variants=(), kernels=None):
 
 
 def compile_stiffness_terms(variants=()) -> None:
-    """Run, once, the stiffness terms the datasets record and the rho and th_q of a
-    streamed QSM run's reference (fills the cache)."""
-    from core.model import points
+    """Run, once, the stiffness terms the datasets record, the rho and th_q of a
+    streamed QSM run's reference and the recordings' float text (fills the cache)."""
+    from core.model import float_text, points
 
     rows, p = _qsm_rows()
     points.stiffness_terms_rows(rows[:2], p)
     points.actuator_and_distal(rows, p)
+    float_text.json_literals(rows[0])
 
 
 def compile_qsm_sweeps(variants) -> None:
@@ -202,13 +203,13 @@ def qsm_kernels(variants: list[str]) -> list:
 
 def task_kernels(task: str, variants: list[str]) -> list:
     """The dispatchers whose compilation dominates ``task`` (what ``is_cached`` checks)."""
-    from core.model import ksm, points, qsm
+    from core.model import float_text, ksm, points, qsm
     from core.model.qsm_variants import distal_angles, polished_rows, variant_sweep
 
     if task == "ksm_sweep":
         return [ksm.sweep, points.evaluate]
     if task == "stiffness_terms":
-        return [points.stiffness_terms_rows, points.actuator_and_distal]
+        return [points.stiffness_terms_rows, points.actuator_and_distal, float_text.write_literals]
     if task == "polish":
         return [polished_rows, distal_angles]
     if task.startswith("linkage"):
