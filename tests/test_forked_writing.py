@@ -74,7 +74,10 @@ def _files(folder: Path) -> dict[str, bytes]:
 
 @pytest.fixture()
 def children(monkeypatch):
-    """The ForkedCalls started (run names of the recordings their children write)."""
+    """The ForkedCalls started (run names of the recordings their children write), with
+    this process counted as running no other thread (the suite's earlier tests may
+    leave an idle one, such as dask's, which would keep the study from forking)."""
+    monkeypatch.setattr(threading, "active_count", lambda: 1)
     started = []
 
     class Recorded(ForkedCall):
@@ -101,6 +104,7 @@ def test_recordings_written_by_children_are_the_files_written_here(paper, tmp_pa
     release = threading.Event()
     thread = threading.Thread(target=release.wait)
     thread.start()
+    monkeypatch.setattr(threading, "active_count", lambda: len(threading.enumerate()))
     try:
         study_output.error_study(paper, tmp_path / "thread", steps=steps)
     finally:
