@@ -98,9 +98,23 @@ class ForkedCall:
         self._receive.close()
 
 
+def _ended_with_parent() -> None:
+    """Have the kernel send this process SIGTERM when its parent dies (Linux's
+    ``PR_SET_PDEATHSIG``; nothing elsewhere): a parent killed with SIGKILL cannot end
+    its children itself."""
+    import ctypes
+    import signal
+
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG = 1
+    except (AttributeError, OSError):
+        pass
+
+
 def _call_and_send(fn, args, connection) -> None:
     """In the forked child: send (True, ``fn(*args)``), or (False, the exception it raised)."""
     quiet_child()
+    _ended_with_parent()
     try:
         try:
             outcome = (True, fn(*args))

@@ -169,3 +169,25 @@ def test_an_interrupted_run_ends_its_recording_child_and_leaves_nothing(tmp_path
     with pytest.raises(ProcessLookupError):
         os.kill(int(pid), 0)  # the child went with its parent
     assert not out.exists()
+
+
+@two_cpus
+def test_a_run_killed_with_sigkill_takes_its_recording_child_along(tmp_path):
+    """The parent cannot end its children when SIGKILL ends it: the kernel does
+    (PR_SET_PDEATHSIG); what the run staged is removed by the next run, as before."""
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-c", SLOW_CHILD, "error-study", str(PAPER),
+                             "--steps", "2um", "-o", str(out)], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    _, pid = proc.stdout.readline().split()
+    proc.kill()
+    proc.communicate(timeout=60)
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline:
+        try:
+            os.kill(int(pid), 0)
+        except ProcessLookupError:
+            break
+        time.sleep(0.05)
+    else:
+        pytest.fail("the recording's child outlived its killed parent")
