@@ -67,15 +67,15 @@ class ForkedCall:
     def __init__(self, fn, args, failure: str):
         self.failure = failure
         self._receive, send = fork_context().Pipe(duplex=False)
-        self._child = fork_context().Process(target=_call_and_send, args=(fn, args, send),
-                                             daemon=True)
+        self._child = fork_context().Process(target=_call_and_send,
+                                             args=(fn, args, send, os.getpid()), daemon=True)
         self._child.start()
         send.close()
 
     def result(self):
-        """What the call returned. What it raised is raised here (an exception that
-        cannot be pickled as a RuntimeError naming it); RuntimeError saying ``failure``
-        if the child ended without an answer (killed)."""
+        """What the call returned. What it raised is raised here (one that does not
+        pickle as a RuntimeError naming it); RuntimeError saying ``failure`` if the
+        child ended without an answer (killed, or a result that does not pickle)."""
         try:
             returned, value = self._receive.recv()
         except EOFError:
@@ -98,32 +98,42 @@ class ForkedCall:
         self._receive.close()
 
 
-def _ended_with_parent() -> None:
+def _ended_with_parent(parent: int) -> None:
     """Have the kernel send this process SIGTERM when its parent dies (Linux's
     ``PR_SET_PDEATHSIG``; nothing elsewhere): a parent killed with SIGKILL cannot end
-    its children itself."""
+    its children itself. A parent already gone by then ends this process at once."""
     import ctypes
     import signal
 
     try:
         ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG = 1
     except (AttributeError, OSError):
-        pass
+        return
+    if os.getppid() != parent:
+        os._exit(1)
 
 
-def _call_and_send(fn, args, connection) -> None:
+def _as_sent(exc: Exception) -> Exception:
+    """``exc`` if the parent can unpickle it, else a RuntimeError naming it (an exception
+    whose constructor takes other arguments than its message does not unpickle)."""
+    import pickle
+
+    try:
+        pickle.loads(pickle.dumps(exc))
+        return exc
+    except Exception:  # noqa: BLE001 - any failure to round-trip
+        return RuntimeError(f"{type(exc).__name__}: {exc}")
+
+
+def _call_and_send(fn, args, connection, parent: int) -> None:
     """In the forked child: send (True, ``fn(*args)``), or (False, the exception it raised)."""
     quiet_child()
-    _ended_with_parent()
+    _ended_with_parent(parent)
     try:
         try:
             outcome = (True, fn(*args))
         except Exception as exc:  # noqa: BLE001 - raised again by the parent
-            outcome = (False, exc)
-        try:
-            connection.send(outcome)
-        except Exception as exc:  # noqa: BLE001 - what cannot be pickled, named
-            what = outcome[1] if outcome[0] is False else exc
-            connection.send((False, RuntimeError(f"{type(what).__name__}: {what}")))
+            outcome = (False, _as_sent(exc))
+        connection.send(outcome)
     finally:
         connection.close()

@@ -48,6 +48,20 @@ def test_a_forked_call_raises_what_the_child_raised():
     assert info.value.errno == errno.ENOSPC and info.value.filename == "/dev/null"
 
 
+class _NamedFailure(Exception):
+    def __init__(self, file: str, key: str):
+        super().__init__(f"{file}: {key} failed")
+
+
+def _fails_with_arguments():
+    raise _NamedFailure("a.yaml", "sweep.points")
+
+
+def test_an_exception_that_does_not_unpickle_comes_back_named():
+    with pytest.raises(RuntimeError, match=r"_NamedFailure: a.yaml: sweep.points failed"):
+        ForkedCall(_fails_with_arguments, (), failure="x").result()
+
+
 def test_a_killed_child_is_an_error_naming_what_failed():
     call = ForkedCall(time.sleep, (60,), failure="sleeping failed in its process")
     os.kill(call.pid, signal.SIGKILL)
