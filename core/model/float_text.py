@@ -1,15 +1,15 @@
 """Floats as JSON text: Python's ``repr`` of each finite float (its shortest decimal
 that reads back to the same float), ``null`` for NaN and infinities.
 
-``json_literals`` is what the MCAP recordings' messages are written with. Python's
-``repr`` of a float costs about half a microsecond (CPython's ``dtoa`` works in big
-integers to find the shortest digits) and the messages of a long recording hold about
-half a million distinct floats. Compiled, the digits come from the Ryu algorithm
-(U. Adams, "Ryu: fast float-to-string conversion", PLDI 2018): the shortest digit
-string in the float's rounding interval, the one nearest the float when several are,
-which is exactly what ``repr`` prints, written in ``repr``'s notation (``_write``);
-the tests compare the two on millions of floats. In the python kernel mode
-(``core.model.jit``) ``repr`` itself is used: compiling would cost more than it saves.
+``json_literals`` is what the MCAP recordings' messages are written with: formatting
+their floats was most of a recording's cost, as CPython's ``repr`` finds the shortest
+digits in big-integer arithmetic (``dtoa``; the measurement is in docs/performance.md).
+Compiled, the digits come from the Ryu algorithm (U. Adams, "Ryu: fast float-to-string
+conversion", PLDI 2018): the shortest digit string in the float's rounding interval,
+the one nearest the float when several are, which is exactly what ``repr`` prints,
+written in ``repr``'s notation (``_write``); ``tests/test_float_text.py`` compares the
+two on floats of every kind. In the python kernel mode (``core.model.jit``) ``repr``
+itself is used: compiling would cost more than it saves.
 
 The arithmetic is on unsigned 64-bit integers only; products of 64 by 128 bits are
 built from 32-bit halves (``_mul_shift``). Units: none (text of any float).
@@ -57,7 +57,7 @@ _DIGIT_ZERO = np.uint64(48)
 
 
 @njit(cache=True)
-def _high_product(a, b):
+def _product128(a, b):
     """(low, high) 64-bit words of the 128-bit product a * b."""
     a_lo, a_hi = a & _LOW32, a >> _U32
     b_lo, b_hi = b & _LOW32, b >> _U32
@@ -71,8 +71,8 @@ def _high_product(a, b):
 @njit(cache=True)
 def _mul_shift(m, table, i, shift):
     """(m * table[i]) >> shift for a 128-bit table entry (low, high), 64 < shift < 128."""
-    _, low_high = _high_product(m, table[i, 0])
-    lo, hi = _high_product(m, table[i, 1])
+    _, low_high = _product128(m, table[i, 0])
+    lo, hi = _product128(m, table[i, 1])
     lo += low_high
     if lo < low_high:
         hi += _U1
