@@ -58,8 +58,11 @@ def _fails_with_arguments():
 
 
 def test_an_exception_that_does_not_unpickle_comes_back_named():
-    with pytest.raises(RuntimeError, match=r"_NamedFailure: a.yaml: sweep.points failed"):
+    """Not a TypeError from unpickling it: a RuntimeError naming it (or the exception
+    itself where pickling was taught to rebuild exceptions, as dask's tblib does)."""
+    with pytest.raises((RuntimeError, _NamedFailure), match=r"a.yaml: sweep.points failed") as info:
         ForkedCall(_fails_with_arguments, (), failure="x").result()
+    assert isinstance(info.value, _NamedFailure) or "_NamedFailure" in str(info.value)
 
 
 def test_a_killed_child_is_an_error_naming_what_failed():
