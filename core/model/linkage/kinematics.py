@@ -249,10 +249,9 @@ def point_curvature(wk, b, x, y, a, c):
 
 
 @njit(cache=True)
-def derivatives(lk, wk, second=True):
-    """E = dq/dpsi and Q2 = d2q/dpsi2 (G and its derivatives in lambda's rows) and the
-    body rates, at the closed configuration ``close_loops`` left in ``wk``; without
-    ``second``, E and the first-order rates only (enough for S, not for K_M).
+def first_derivatives(lk, wk):
+    """E = dq/dpsi (G in lambda's rows) and the first-order body rates at the closed
+    configuration ``close_loops`` left in ``wk``, Q2 set to zero: enough for S, not for K_M.
 
     Returns False where Phi_lambda is singular (a fold of the linkage).
     """
@@ -274,8 +273,19 @@ def derivatives(lk, wk, second=True):
             for a in range(n):
                 wk.E[lk.lam_idx[k], a] = A[k, L2 + a]
     _first_order_rates(lr, wr)
-    if not second:
-        return True
+    return True
+
+
+@njit(cache=True)
+def second_derivatives(lk, wk):
+    """Q2 = d2q/dpsi2 (the derivatives of G in lambda's rows) and the second-order body
+    rates, after ``first_derivatives`` at the same configuration (which left Q2 zero).
+
+    Returns False where Phi_lambda is singular.
+    """
+    lr, wr = as_ref(lk), as_ref(wk)  # passed on to the kernels called below
+    lk, wk = views(lr), views(wr)
+    n, L2 = lk.psi_idx.shape[0], lk.lam_idx.shape[0]
     _second_order_rates(lr, wr)  # with Q2 = 0: the curvature of Phi at fixed lambda''
     if L2 == 0:
         return True
@@ -297,6 +307,18 @@ def derivatives(lk, wk, second=True):
                 wk.Q2[lk.lam_idx[k], a, b] = A[k, L2 + a * n + b]
     _second_order_rates(lr, wr)
     return True
+
+
+@njit(cache=True)
+def derivatives(lk, wk, second=True):
+    """``first_derivatives`` and, with ``second``, ``second_derivatives`` at the closed
+    configuration ``close_loops`` left in ``wk``. Returns False where Phi_lambda is
+    singular (a fold of the linkage).
+    """
+    lr, wr = as_ref(lk), as_ref(wk)  # passed on to the kernels called below
+    if not first_derivatives(lr, wr):
+        return False
+    return second_derivatives(lr, wr) if second else True
 
 
 @njit(cache=True)
