@@ -157,6 +157,28 @@ def test_finite_differences_in_every_contact_state(configs, sweeps, m):
         check_derivatives(p, p.psi + PERTURB * rng.uniform(-1, 1, p.psi.size), "three-phalanx")
 
 
+EXACT = 1e-12  # [rad] every KSM row's distance to its equilibrium, in every coordinate
+
+
+@pytest.mark.parametrize("case", CASES, ids=IDS)
+def test_every_sweep_row_is_an_exact_equilibrium(configs, sweeps, case):
+    """Every row of the KSM sweep is its equilibrium to EXACT: the Newton step left there,
+    K_M^-1 S with K_M and S evaluated at the row, is below 1e-12 rad in every psi. An
+    event row is checked in the state before its switch: the event is located on that
+    state's path (after it, a stick contact released with a tangential force left is no
+    equilibrium; an established one starts from delta at the event's bracket, ~0)."""
+    f, m = case
+    cl = configs[f].mechanisms[m]
+    rows = sweeps[case]
+    worst = 0.0
+    for i, row in enumerate(rows):
+        mask = int(rows[i - 1, lksm.R_STATE]) if row[lksm.R_EVENT] == 1.0 else None
+        c = Probe(cl, row, state_mask=mask).at(Probe(cl, row).psi)
+        worst = max(worst, np.abs(np.linalg.solve(c["K"], c["S"])).max())
+    _note(f"Newton step at the rows [rad] ({f.split('.')[0]})", worst)
+    assert worst <= EXACT, f"{f} {m}: a row is {worst:.3g} rad from its equilibrium"
+
+
 # --- 2. SymPy ---------------------------------------------------------------------------------
 THREE = CONFIGS / "three-phalanx.yaml"
 SYMPY_ROWS = 7        # sweep rows per mechanism (evenly spread, events included)

@@ -2,8 +2,10 @@
 
 The same algorithm as the paper finger's ``core/model/ksm.py``, for any number
 of coordinates and contacts: Newton on the analytic K_M with a backtracking
-line search, continued in the command u with the tangent predictor psi + T du,
-and every equilibrium polished by one more Newton step (to round-off).
+line search, continued in the command u with the tangent predictor psi + T du
+(plus, past the first point of a path, the curvature of the quadratic through
+the equilibrium before: ``_extrapolate``), and every equilibrium polished by one
+more Newton step (to round-off: ``newton``).
 
 Contact events, in any order (Sect. 3.3.1 generalized). Each contact c has an
 event function g_c that crosses 0 upwards where its state changes:
@@ -36,7 +38,7 @@ import numpy as np
 from core.model.jit import njit
 from .arrays import STICK, V_CUR, V_GUESS, V_STEP, V_T, V_TRIAL
 from .refs import as_ref, flag, views
-from .kinematics import configure, solve_in_place, world_point
+from .kinematics import configure, second_derivatives, solve_in_place, world_point
 from .statics import contact_axes, line_depth, release_value, statics_into, transmission_into
 
 OK, NOT_CONVERGED, OUT_OF_WORKSPACE = 0, 1, 2
@@ -47,6 +49,8 @@ EVENT_TOL = 5e-12  # event bracket width, relative to the sweep's range
 MIN_SUBSTEP = 5e-8  # smallest command increment tried, relative to the sweep's range
 STEP_FLOOR = 1e-13  # [rad] a Newton step this small is round-off: the point is converged
 LET_GO_STEPS = 16  # steps of the homotopy that releases a stick contact (``let_go``)
+MAX_EXTRAPOLATION = 4.0  # the quadratic predictor reaches at most this many times its baseline
+POLISH_TOL = 1e-13  # [rad] a Newton step left after polishing with an earlier K_M; more: polish again
 
 R_U, R_EVENT, R_ITER, R_RES, R_STATE = range(5)
 R_Q = 5
@@ -110,13 +114,30 @@ def _newton_step(lk, wk, d):
 
 
 @njit(cache=True)
+def _add_stiffness(lk, wk, u):
+    """K_M (S again with it) at the configuration a ``statics_at`` without stiffness left
+    in ``wk``: its second derivatives, then the statics. False at a fold of the linkage."""
+    lr, wr = as_ref(lk), as_ref(wk)  # passed on to the kernels called below
+    if not second_derivatives(lr, wr):
+        return False
+    statics_into(lr, wr, u, flag(True))
+    return True
+
+
+@njit(cache=True)
 def newton(lk, wk, psi, u, mode):
     """Solve S(psi, u) = 0 in place from the guess ``psi``; then one more Newton step.
 
+    Each trial point is evaluated with S only, and K_M is added where the trial is
+    taken and is not yet within the tolerance. The step from a point within it (the
+    polishing one) uses the K_M of the iterate before, off by O(|step|), so a point
+    that passes the test needs no second derivatives; where the Newton step left
+    after it (with that K_M) exceeds ``POLISH_TOL``, K_M is evaluated there and one
+    more step taken.
+
     Returns (status, iterations, |S|_inf [N*m]); on OK ``wk`` holds the
-    configuration and S at the solution, and the K_M of the iterate before it
-    (the last step is the polishing one: evaluating K_M there again would cost a
-    second derivative pass per point for a matrix only the predictor uses).
+    configuration and S at the solution, and the K_M of the last iterate
+    evaluated with it (the predictor's).
     """
     lr, wr = as_ref(lk), as_ref(wk)  # passed on to the kernels called below
     lk, wk = views(lr), views(wr)
@@ -128,21 +149,24 @@ def newton(lk, wk, psi, u, mode):
     if not ok:
         _restore(wk, 0)
         return OUT_OF_WORKSPACE, 0, math.inf
+    have_K = True  # wk.K is K_M at psi
     polished = False
     for it in range(MAX_NEWTON + 1):
         if norm <= tol and polished:
             return OK, it, norm
+        converged = norm <= tol
+        if not (converged or have_K) and not _add_stiffness(lr, wr, u):
+            return NOT_CONVERGED, it, norm
+        chord = not have_K  # the polishing step with an earlier iterate's K_M
         if not _newton_step(lk, wk, d):
             return NOT_CONVERGED, it, norm
-        converged = norm <= tol
         _keep(wk, 0)
         step = 1.0
         accepted = False
         for _ in range(40):
             for i in range(n):
                 trial[i] = psi[i] + step * d[i]
-            # the polishing step (converged) needs S only: K_M is the predictor's, kept
-            ok, new_norm = statics_at(lr, wr, trial, u, mode, flag(not converged))
+            ok, new_norm = statics_at(lr, wr, trial, u, mode, flag(False))
             if ok and (new_norm < norm or new_norm <= tol):
                 accepted = True
                 break
@@ -160,35 +184,69 @@ def newton(lk, wk, psi, u, mode):
         for i in range(n):
             psi[i] = trial[i]
         norm = new_norm
+        have_K = False
         polished = converged
+        if polished and chord and not (_newton_step(lk, wk, d) and _max_abs(d) <= POLISH_TOL):
+            # The earlier K_M left more than POLISH_TOL: one more step, with K_M here.
+            if not _add_stiffness(lr, wr, u):
+                return NOT_CONVERGED, it, norm
+            have_K = True
+            polished = False
     return NOT_CONVERGED, MAX_NEWTON, norm
 
 
+@njit(cache=True, inline='always')
+def _extrapolation(du, h_back):
+    """du / h_back where the quadratic predictor may reach that far (``MAX_EXTRAPOLATION``), else 0."""
+    return du / h_back if h_back != 0.0 and abs(du) <= MAX_EXTRAPOLATION * abs(h_back) else 0.0
+
+
+@njit(cache=True, inline='always')
+def _extrapolate(psi_from, T, du, out, psi_back, h_back):
+    """out = psi_from + T du + c du^2 [rad], T the tangent at psi_from and c the curvature of
+    the quadratic in u through the equilibrium psi_back at u_from - h_back with that slope:
+    c = (psi_back - psi_from + T h_back) / h_back^2. With h_back = 0 (no such point), or du
+    beyond ``MAX_EXTRAPOLATION`` h_back, c = 0: the tangent alone."""
+    r = _extrapolation(du, h_back)
+    for i in range(out.shape[0]):
+        out[i] = psi_from[i] + T[i] * du
+        if r != 0.0:
+            out[i] += (psi_back[i] - psi_from[i] + T[i] * h_back) * r * r
+
+
 @njit(cache=True)
-def _predict(lk, wk, psi_from, du, out):
-    """out = psi_from + T du with the K_M ``wk`` holds (falls back to psi_from)."""
+def _tangent(lk, wk, T):
+    """T = K_M^-1 K*_0 from the K_M ``wk`` holds; False (T zero) where it is singular or not finite."""
+    lr, wr = as_ref(lk), as_ref(wk)  # passed on to the kernels called below
+    finite = transmission_into(lr, wr, T)
+    for i in range(T.shape[0]):
+        finite = finite and math.isfinite(T[i])
+    if not finite:
+        T[:] = 0.0
+    return finite
+
+
+@njit(cache=True)
+def _predict(lk, wk, psi_from, du, out, psi_back, h_back):
+    """``_extrapolate`` from psi_from with the tangent of the K_M ``wk`` holds (``_tangent``);
+    out = psi_from where du = 0 or there is no tangent."""
     lr, wr = as_ref(lk), as_ref(wk)  # passed on to the kernels called below
     lk, wk = views(lr), views(wr)
-    n = out.shape[0]
-    T = wk.vec[V_T]
-    for i in range(n):
-        out[i] = psi_from[i]
-    if du != 0.0 and transmission_into(lr, wr, T):
-        finite = True
-        for i in range(n):
-            finite = finite and math.isfinite(T[i])
-        if finite:
-            for i in range(n):
-                out[i] += T[i] * du
+    if du != 0.0 and _tangent(lr, wr, wk.vec[V_T]):
+        _extrapolate(psi_from, wk.vec[V_T], du, out, psi_back, h_back)
+    else:
+        out[:] = psi_from
 
 
 @njit(cache=True)
-def solve_from(lk, wk, psi_from, u_from, u_to, mode, psi_out, have_K):
+def solve_from(lk, wk, psi_from, u_from, u_to, mode, psi_out, have_K, psi_back, h_back):
     """Equilibrium at u_to continued from the equilibrium (psi_from, u_from).
 
-    Tries the tangent predictor (``have_K``: ``wk`` holds K_M at psi_from),
-    then psi_from itself, then equal sub-steps (up to 4096). Returns
-    (status, iterations); on OK ``wk`` holds the solution.
+    Tries the quadratic predictor through the earlier equilibrium psi_back at
+    u_from - h_back of the same path (``_predict``; skipped without one), then
+    the tangent alone (``have_K``: ``wk`` holds K_M at psi_from), then psi_from
+    itself, then equal sub-steps (up to 4096). Returns (status, iterations); on OK
+    ``wk`` holds the solution.
     """
     lr, wr = as_ref(lk), as_ref(wk)  # passed on to the kernels called below
     lk, wk = views(lr), views(wr)
@@ -197,18 +255,23 @@ def solve_from(lk, wk, psi_from, u_from, u_to, mode, psi_out, have_K):
     total = 0
     _keep(wk, 1)
     status = NOT_CONVERGED
-    for kind in range(2):
-        if kind == 0:
-            if not have_K:
+    posed = have_K  # wk holds K_M at psi_from
+    for kind in range(3):
+        if kind == 0 and _extrapolation(u_to - u_from, h_back) == 0.0:
+            continue  # no quadratic predictor: the tangent alone
+        if kind < 2:
+            if not posed:
+                _restore(wk, 1)
                 ok, _ = evaluate(lr, wr, psi_from, u_from, mode)
                 if not ok:
                     continue
-            _predict(lr, wr, psi_from, u_to - u_from, guess)
+            _predict(lr, wr, psi_from, u_to - u_from, guess, psi_back, h_back if kind == 0 else 0.0)
         else:
             _restore(wk, 1)
             for i in range(n):
                 guess[i] = psi_from[i]
         status, it, _ = newton(lr, wr, guess, u_to, mode)
+        posed = False
         total += it
         if status == OK:
             psi_out[:] = guess
@@ -226,7 +289,7 @@ def solve_from(lk, wk, psi_from, u_from, u_to, mode, psi_out, have_K):
                 break
             u_prev = u_from + (u_to - u_from) * (j - 1) / parts
             u_next = u_from + (u_to - u_from) * j / parts
-            _predict(lr, wr, cur, u_next - u_prev, guess)
+            _predict(lr, wr, cur, u_next - u_prev, guess, cur, 0.0)
             status, it, _ = newton(lr, wr, guess, u_next, mode)
             total += it
             if status != OK:
@@ -313,22 +376,46 @@ def state_mask(wk):
 
 
 @njit(cache=True)
+def _bracket_step(lk, wk, p_end, q_end, T_end, u_end, p_other, u_other, x, mode, out):
+    """Equilibrium at x in (u_end, u_other) from the bracket end (p_end, u_end), whose q and
+    tangent are q_end and T_end: Newton from the quadratic through both ends with that
+    slope (``_extrapolate``), else ``solve_from``. Returns (status, iterations); on OK
+    ``wk`` holds the solution, out its psi."""
+    lr, wr = as_ref(lk), as_ref(wk)  # passed on to the kernels called below
+    lk, wk = views(lr), views(wr)
+    wk.q[:] = q_end
+    _extrapolate(p_end, T_end, x - u_end, out, p_other, u_end - u_other)
+    status, it, _ = newton(lr, wr, out, x, mode)
+    if status == OK:
+        return status, it
+    wk.q[:] = q_end
+    evaluate(lr, wr, p_end, u_end, mode)
+    status, more = solve_from(lr, wr, p_end, u_end, x, mode, out, flag(True), p_other, u_end - u_other)
+    return status, it + more
+
+
+@njit(cache=True)
 def locate_event(lk, wk, c, u_a, psi_a, u_b, psi_b, mode, tol, psi_out):
     """u in [u_a, u_b] where g_c crosses 0 on the current path (Illinois, bracket to ``tol``).
 
-    ``wk`` holds the equilibrium at (psi_b, u_b) and ``wk.q_keep[2]`` the q of the one
-    at (psi_a, u_a). Returns (status, u*, iterations); on OK ``wk`` holds the
-    equilibrium at u*.
+    ``wk`` holds the equilibrium at (psi_b, u_b), with a K_M for its tangent, and
+    ``wk.q_keep[2]`` the q of the one at (psi_a, u_a). Each bracket end keeps its q
+    and tangent, so that the next point starts from them (``_bracket_step``).
+    Returns (status, u*, iterations); on OK ``wk`` holds the equilibrium at u*.
     """
     lr, wr = as_ref(lk), as_ref(wk)  # passed on to the kernels called below
     lk, wk = views(lr), views(wr)
     n = psi_a.shape[0]
     pa, pb, pc = psi_a.copy(), psi_b.copy(), np.empty(n)
     qa, qb = wk.q_keep[2].copy(), wk.q.copy()
+    Ta, Tb = np.empty(n), np.empty(n)
     fb = event_value(lr, wr, c)
+    _tangent(lr, wr, Tb)
     wk.q[:] = qa
     evaluate(lr, wr, pa, u_a, mode)
     fa = event_value(lr, wr, c)
+    _tangent(lr, wr, Ta)
+    at_b = False  # wk holds the equilibrium at b
     a, b = u_a, u_b
     iters = 0
     for _ in range(200):
@@ -337,15 +424,11 @@ def locate_event(lk, wk, c, u_a, psi_a, u_b, psi_b, mode, tol, psi_out):
         x = b - fb * (b - a) / (fb - fa)
         if not (min(a, b) < x < max(a, b)) or not math.isfinite(x):
             x = 0.5 * (a + b)
-        # Continue from the bracket end closest to x, its lambda restored first.
+        # Continue from the bracket end closest to x.
         if abs(x - b) < abs(x - a):
-            wk.q[:] = qb
-            evaluate(lr, wr, pb, b, mode)
-            status, it = solve_from(lr, wr, pb, b, x, mode, pc, flag(True))
+            status, it = _bracket_step(lr, wr, pb, qb, Tb, b, pa, a, x, mode, pc)
         else:
-            wk.q[:] = qa
-            evaluate(lr, wr, pa, a, mode)
-            status, it = solve_from(lr, wr, pa, a, x, mode, pc, flag(True))
+            status, it = _bracket_step(lr, wr, pa, qa, Ta, a, pb, b, x, mode, pc)
         iters += it
         if status != OK:
             return status, x, iters
@@ -354,13 +437,17 @@ def locate_event(lk, wk, c, u_a, psi_a, u_b, psi_b, mode, tol, psi_out):
             a, fa = b, fb
             pa[:] = pb
             qa[:] = qb
+            Ta[:] = Tb
         else:
             fa *= 0.5
         b, fb = x, fx
         pb[:] = pc
         qb[:] = wk.q
-    wk.q[:] = qb
-    evaluate(lr, wr, pb, b, mode)
+        _tangent(lr, wr, Tb)
+        at_b = True
+    if not at_b:
+        wk.q[:] = qb
+        evaluate(lr, wr, pb, b, mode)
     psi_out[:] = pb
     return OK, b, iters
 
@@ -398,6 +485,7 @@ def sweep(lk, wk, us, psi_start, u_unloaded, mode, exact, out):
     tol = EVENT_TOL * span
     min_step = MIN_SUBSTEP * span
     prev, psi, ev, ev_first = psi_start.copy(), np.empty(n), np.empty(n), np.empty(n)
+    back, h_back = np.empty(n), 0.0  # the equilibrium before prev on its path, at u_prev - h_back
     g_prev, g_new, g_before = np.empty(C), np.empty(C), np.empty(C)
     status, it, _ = newton(lr, wr, prev, u_unloaded, mode)
     if status != OK:
@@ -418,7 +506,8 @@ def sweep(lk, wk, us, psi_start, u_unloaded, mode, exact, out):
                     if g_prev[c] >= 0.0 and g_before[c] < 0.0 and (wk.state[c] != 0 or _foot_on_segment(lk, wk, c)):
                         switch_contact(lr, wr, c)
                         have_K = False
-            status, iters = solve_from(lr, wr, prev, u_prev, u, mode, psi, have_K)
+                        h_back = 0.0
+            status, iters = solve_from(lr, wr, prev, u_prev, u, mode, psi, have_K, back, h_back)
             if status != OK:
                 return row, status, k, u
             res = _max_abs(wk.S)
@@ -428,7 +517,7 @@ def sweep(lk, wk, us, psi_start, u_unloaded, mode, exact, out):
             target = u
             events = 0
             while True:
-                status, iters = solve_from(lr, wr, prev, u_prev, target, mode, psi, have_K)
+                status, iters = solve_from(lr, wr, prev, u_prev, target, mode, psi, have_K, back, h_back)
                 if status != OK:
                     if abs(target - u_prev) <= min_step:
                         return row, status, k, (target if k > 0 else u)
@@ -444,9 +533,10 @@ def sweep(lk, wk, us, psi_start, u_unloaded, mode, exact, out):
                 _keep(wk, 3)  # q of the step's solution, restored before each location
                 for c in range(C):
                     if g_prev[c] < 0.0 and g_new[c] >= 0.0:
+                        if located:  # an earlier location moved wk: back to the step's solution
+                            _restore(wk, 3)
+                            evaluate(lr, wr, psi, target, mode)
                         located = True
-                        _restore(wk, 3)
-                        evaluate(lr, wr, psi, target, mode)
                         status, u_c, it_c = locate_event(lr, wr, c, u_prev, prev, target, psi, mode, tol, ev)
                         if status != OK:
                             return row, status, k, u_c
@@ -463,6 +553,8 @@ def sweep(lk, wk, us, psi_start, u_unloaded, mode, exact, out):
                     g_prev[:] = g_new
                     if target == u:
                         break
+                    back[:] = prev
+                    h_back = target - u_prev
                     prev[:] = psi
                     _keep(wk, 2)
                     u_prev = target
@@ -496,9 +588,12 @@ def sweep(lk, wk, us, psi_start, u_unloaded, mode, exact, out):
                 prev[:] = ev
                 _keep(wk, 2)
                 u_prev = u_e
+                h_back = 0.0  # a new path starts at the event
                 target = u
         _write_row(lr, wr, out, row, u, 0.0, float(iters), res)
         row += 1
+        back[:] = prev
+        h_back = u - u_prev
         prev[:] = psi
         _keep(wk, 2)
         u_prev = u
