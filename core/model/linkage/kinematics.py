@@ -24,7 +24,7 @@ import math
 from core.model.jit import njit
 
 from .arrays import V_DPSI
-from .refs import as_ref, views
+from .refs import as_ref, flag, views
 
 CLOSURE_TOL = 1e-13  # |Phi|_inf relative to the linkage's length scale
 MAX_CLOSURE = 40
@@ -249,43 +249,36 @@ def point_curvature(wk, b, x, y, a, c):
 
 
 @njit(cache=True)
-def first_derivatives(lk, wk):
-    """E = dq/dpsi (G in lambda's rows) and the first-order body rates at the closed
-    configuration ``close_loops`` left in ``wk``, Q2 set to zero: enough for S, not for K_M.
+def derivatives(lk, wk, first, second):
+    """At the closed configuration ``close_loops`` left in ``wk``: with ``first``, E =
+    dq/dpsi (G in lambda's rows) and the first-order body rates, Q2 set to zero (enough
+    for S, not for K_M); with ``second``, Q2 = d2q/dpsi2 (the derivatives of G in
+    lambda's rows) and the second-order body rates, from the first-order ones (computed
+    now, or by an earlier call at the same configuration, which left Q2 zero).
 
     Returns False where Phi_lambda is singular (a fold of the linkage).
     """
     lr, wr = as_ref(lk), as_ref(wk)  # passed on to the kernels called below
     lk, wk = views(lr), views(wr)
     n, L2 = lk.psi_idx.shape[0], lk.lam_idx.shape[0]
-    wk.E[:, :] = 0.0
-    wk.Q2[:, :, :] = 0.0
-    for a in range(n):
-        wk.E[lk.psi_idx[a], a] = 1.0
-    if L2 > 0:
-        A = _lambda_system(lk, wk, n)
-        for i in range(L2):
-            for a in range(n):
-                A[i, L2 + a] = -wk.phi_q[i, lk.psi_idx[a]]
-        if solve_in_place(A, L2, n) == 0.0:
-            return False
-        for k in range(L2):
-            for a in range(n):
-                wk.E[lk.lam_idx[k], a] = A[k, L2 + a]
-    _first_order_rates(lr, wr)
-    return True
-
-
-@njit(cache=True)
-def second_derivatives(lk, wk):
-    """Q2 = d2q/dpsi2 (the derivatives of G in lambda's rows) and the second-order body
-    rates, after ``first_derivatives`` at the same configuration (which left Q2 zero).
-
-    Returns False where Phi_lambda is singular.
-    """
-    lr, wr = as_ref(lk), as_ref(wk)  # passed on to the kernels called below
-    lk, wk = views(lr), views(wr)
-    n, L2 = lk.psi_idx.shape[0], lk.lam_idx.shape[0]
+    if first:
+        wk.E[:, :] = 0.0
+        wk.Q2[:, :, :] = 0.0
+        for a in range(n):
+            wk.E[lk.psi_idx[a], a] = 1.0
+        if L2 > 0:
+            A = _lambda_system(lk, wk, n)
+            for i in range(L2):
+                for a in range(n):
+                    A[i, L2 + a] = -wk.phi_q[i, lk.psi_idx[a]]
+            if solve_in_place(A, L2, n) == 0.0:
+                return False
+            for k in range(L2):
+                for a in range(n):
+                    wk.E[lk.lam_idx[k], a] = A[k, L2 + a]
+        _first_order_rates(lr, wr)
+    if not second:
+        return True
     _second_order_rates(lr, wr)  # with Q2 = 0: the curvature of Phi at fixed lambda''
     if L2 == 0:
         return True
@@ -310,18 +303,6 @@ def second_derivatives(lk, wk):
 
 
 @njit(cache=True)
-def derivatives(lk, wk, second=True):
-    """``first_derivatives`` and, with ``second``, ``second_derivatives`` at the closed
-    configuration ``close_loops`` left in ``wk``. Returns False where Phi_lambda is
-    singular (a fold of the linkage).
-    """
-    lr, wr = as_ref(lk), as_ref(wk)  # passed on to the kernels called below
-    if not first_derivatives(lr, wr):
-        return False
-    return second_derivatives(lr, wr) if second else True
-
-
-@njit(cache=True)
 def configure(lk, wk, psi, mode_sign, second=True):
     """Pose ``wk`` at psi [rad] (lambda by loop closure from ``wk.q``) with its derivatives
     (the second ones too with ``second``).
@@ -335,7 +316,7 @@ def configure(lk, wk, psi, mode_sign, second=True):
         wk.q[lk.psi_idx[a]] = psi[a]
     if not close_loops(lr, wr, mode_sign):
         return False
-    return derivatives(lr, wr, second)
+    return derivatives(lr, wr, flag(True), second)
 
 
 @njit(cache=True, inline='always')

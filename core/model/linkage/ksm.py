@@ -38,7 +38,7 @@ import numpy as np
 from core.model.jit import njit
 from .arrays import STICK, V_CUR, V_GUESS, V_STEP, V_T, V_TRIAL
 from .refs import as_ref, flag, views
-from .kinematics import configure, second_derivatives, solve_in_place, world_point
+from .kinematics import configure, derivatives, solve_in_place, world_point
 from .statics import contact_axes, line_depth, release_value, statics_into, transmission_into
 
 OK, NOT_CONVERGED, OUT_OF_WORKSPACE = 0, 1, 2
@@ -114,17 +114,6 @@ def _newton_step(lk, wk, d):
 
 
 @njit(cache=True)
-def _add_stiffness(lk, wk, u):
-    """K_M (S again with it) at the configuration a ``statics_at`` without stiffness left
-    in ``wk``: its second derivatives, then the statics. False at a fold of the linkage."""
-    lr, wr = as_ref(lk), as_ref(wk)  # passed on to the kernels called below
-    if not second_derivatives(lr, wr):
-        return False
-    statics_into(lr, wr, u, flag(True))
-    return True
-
-
-@njit(cache=True)
 def newton(lk, wk, psi, u, mode):
     """Solve S(psi, u) = 0 in place from the guess ``psi``; then one more Newton step.
 
@@ -150,16 +139,29 @@ def newton(lk, wk, psi, u, mode):
         _restore(wk, 0)
         return OUT_OF_WORKSPACE, 0, math.inf
     have_K = True  # wk.K is K_M at psi
-    polished = False
+    need_K = False  # the next step wants K_M at psi even within the tolerance
+    polished = False  # psi is the result of the polishing step,
+    chord = False  # ... taken with an earlier iterate's K_M
     for it in range(MAX_NEWTON + 1):
-        if norm <= tol and polished:
-            return OK, it, norm
         converged = norm <= tol
-        if not (converged or have_K) and not _add_stiffness(lr, wr, u):
-            return NOT_CONVERGED, it, norm
-        chord = not have_K  # the polishing step with an earlier iterate's K_M
+        if converged and polished and not chord:
+            return OK, it, norm
+        if not have_K and (need_K or not converged):
+            # K_M at psi, where the trial was evaluated with S only: its second
+            # derivatives, then the statics (S again) with them.
+            if not derivatives(lr, wr, flag(False), flag(True)):
+                return NOT_CONVERGED, it, norm
+            statics_into(lr, wr, u, flag(True))
+            have_K = True
         if not _newton_step(lk, wk, d):
             return NOT_CONVERGED, it, norm
+        if converged and polished:
+            # Polished with an earlier K_M: d, the step left with it, tells whether that did.
+            if _max_abs(d) <= POLISH_TOL:
+                return OK, it, norm
+            need_K, polished = True, False
+            continue
+        chord = not have_K
         _keep(wk, 0)
         step = 1.0
         accepted = False
@@ -186,12 +188,6 @@ def newton(lk, wk, psi, u, mode):
         norm = new_norm
         have_K = False
         polished = converged
-        if polished and chord and not (_newton_step(lk, wk, d) and _max_abs(d) <= POLISH_TOL):
-            # The earlier K_M left more than POLISH_TOL: one more step, with K_M here.
-            if not _add_stiffness(lr, wr, u):
-                return NOT_CONVERGED, it, norm
-            have_K = True
-            polished = False
     return NOT_CONVERGED, MAX_NEWTON, norm
 
 
@@ -242,11 +238,11 @@ def _predict(lk, wk, psi_from, du, out, psi_back, h_back):
 def solve_from(lk, wk, psi_from, u_from, u_to, mode, psi_out, have_K, psi_back, h_back):
     """Equilibrium at u_to continued from the equilibrium (psi_from, u_from).
 
-    Tries the quadratic predictor through the earlier equilibrium psi_back at
-    u_from - h_back of the same path (``_predict``; skipped without one), then
-    the tangent alone (``have_K``: ``wk`` holds K_M at psi_from), then psi_from
-    itself, then equal sub-steps (up to 4096). Returns (status, iterations); on OK
-    ``wk`` holds the solution.
+    Tries the predictor (``_predict``: the tangent, ``have_K`` where ``wk`` holds
+    K_M at psi_from, with the curvature through the earlier equilibrium psi_back
+    at u_from - h_back of the same path), then psi_from itself, then equal
+    sub-steps (up to 4096). Returns (status, iterations); on OK ``wk`` holds the
+    solution.
     """
     lr, wr = as_ref(lk), as_ref(wk)  # passed on to the kernels called below
     lk, wk = views(lr), views(wr)
@@ -255,23 +251,18 @@ def solve_from(lk, wk, psi_from, u_from, u_to, mode, psi_out, have_K, psi_back, 
     total = 0
     _keep(wk, 1)
     status = NOT_CONVERGED
-    posed = have_K  # wk holds K_M at psi_from
-    for kind in range(3):
-        if kind == 0 and _extrapolation(u_to - u_from, h_back) == 0.0:
-            continue  # no quadratic predictor: the tangent alone
-        if kind < 2:
-            if not posed:
-                _restore(wk, 1)
+    for kind in range(2):
+        if kind == 0:
+            if not have_K:
                 ok, _ = evaluate(lr, wr, psi_from, u_from, mode)
                 if not ok:
                     continue
-            _predict(lr, wr, psi_from, u_to - u_from, guess, psi_back, h_back if kind == 0 else 0.0)
+            _predict(lr, wr, psi_from, u_to - u_from, guess, psi_back, h_back)
         else:
             _restore(wk, 1)
             for i in range(n):
                 guess[i] = psi_from[i]
         status, it, _ = newton(lr, wr, guess, u_to, mode)
-        posed = False
         total += it
         if status == OK:
             psi_out[:] = guess
@@ -314,8 +305,11 @@ def event_value(lk, wk, c):
     return -release_value(lk, wk, c)
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True)
 def _foot_on_segment(lk, wk, c):
+    """Whether the foot of contact c's object point lies on its contact segment (to 1e-12
+    of the length scale). Not inlined: called only where an event function crossed 0."""
+    lk, wk = views(lk), views(wk)
     s = line_depth(lk, wk, c)[1]
     return -1e-12 * lk.scale[0] <= s <= lk.ct_len[c] + 1e-12 * lk.scale[0]
 
@@ -376,31 +370,12 @@ def state_mask(wk):
 
 
 @njit(cache=True)
-def _bracket_step(lk, wk, p_end, q_end, T_end, u_end, p_other, u_other, x, mode, out):
-    """Equilibrium at x in (u_end, u_other) from the bracket end (p_end, u_end), whose q and
-    tangent are q_end and T_end: Newton from the quadratic through both ends with that
-    slope (``_extrapolate``), else ``solve_from``. Returns (status, iterations); on OK
-    ``wk`` holds the solution, out its psi."""
-    lr, wr = as_ref(lk), as_ref(wk)  # passed on to the kernels called below
-    lk, wk = views(lr), views(wr)
-    wk.q[:] = q_end
-    _extrapolate(p_end, T_end, x - u_end, out, p_other, u_end - u_other)
-    status, it, _ = newton(lr, wr, out, x, mode)
-    if status == OK:
-        return status, it
-    wk.q[:] = q_end
-    evaluate(lr, wr, p_end, u_end, mode)
-    status, more = solve_from(lr, wr, p_end, u_end, x, mode, out, flag(True), p_other, u_end - u_other)
-    return status, it + more
-
-
-@njit(cache=True)
 def locate_event(lk, wk, c, u_a, psi_a, u_b, psi_b, mode, tol, psi_out):
     """u in [u_a, u_b] where g_c crosses 0 on the current path (Illinois, bracket to ``tol``).
 
     ``wk`` holds the equilibrium at (psi_b, u_b), with a K_M for its tangent, and
     ``wk.q_keep[2]`` the q of the one at (psi_a, u_a). Each bracket end keeps its q
-    and tangent, so that the next point starts from them (``_bracket_step``).
+    and tangent, so that the next point starts from them.
     Returns (status, u*, iterations); on OK ``wk`` holds the equilibrium at u*.
     """
     lr, wr = as_ref(lk), as_ref(wk)  # passed on to the kernels called below
@@ -424,12 +399,20 @@ def locate_event(lk, wk, c, u_a, psi_a, u_b, psi_b, mode, tol, psi_out):
         x = b - fb * (b - a) / (fb - fa)
         if not (min(a, b) < x < max(a, b)) or not math.isfinite(x):
             x = 0.5 * (a + b)
-        # Continue from the bracket end closest to x.
+        # Continue from the bracket end closest to x: Newton from the quadratic through
+        # both ends with its tangent, else solve_from.
         if abs(x - b) < abs(x - a):
-            status, it = _bracket_step(lr, wr, pb, qb, Tb, b, pa, a, x, mode, pc)
+            p_end, q_end, T_end, u_end, p_other, u_other = pb, qb, Tb, b, pa, a
         else:
-            status, it = _bracket_step(lr, wr, pa, qa, Ta, a, pb, b, x, mode, pc)
+            p_end, q_end, T_end, u_end, p_other, u_other = pa, qa, Ta, a, pb, b
+        wk.q[:] = q_end
+        _extrapolate(p_end, T_end, x - u_end, pc, p_other, u_end - u_other)
+        status, it, _ = newton(lr, wr, pc, x, mode)
         iters += it
+        if status != OK:
+            wk.q[:] = q_end
+            status, it = solve_from(lr, wr, p_end, u_end, x, mode, pc, flag(False), p_other, u_end - u_other)
+            iters += it
         if status != OK:
             return status, x, iters
         fx = event_value(lr, wr, c)
@@ -503,7 +486,7 @@ def sweep(lk, wk, us, psi_start, u_unloaded, mode, exact, out):
         if not exact:
             if k > 0:
                 for c in range(C):
-                    if g_prev[c] >= 0.0 and g_before[c] < 0.0 and (wk.state[c] != 0 or _foot_on_segment(lk, wk, c)):
+                    if g_prev[c] >= 0.0 and g_before[c] < 0.0 and (wk.state[c] != 0 or _foot_on_segment(lr, wr, c)):
                         switch_contact(lr, wr, c)
                         have_K = False
                         h_back = 0.0
@@ -540,7 +523,7 @@ def sweep(lk, wk, us, psi_start, u_unloaded, mode, exact, out):
                         status, u_c, it_c = locate_event(lr, wr, c, u_prev, prev, target, psi, mode, tol, ev)
                         if status != OK:
                             return row, status, k, u_c
-                        if wk.state[c] == 0 and not _foot_on_segment(lk, wk, c):
+                        if wk.state[c] == 0 and not _foot_on_segment(lr, wr, c):
                             continue  # the line passed the object point off the segment
                         if first < 0 or abs(u_c - u_prev) < abs(first_u - u_prev):
                             first, first_u, it = c, u_c, it_c

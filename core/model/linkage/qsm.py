@@ -33,7 +33,7 @@ def paper_step(lk, wk, psi, u, du, mode, T, g_before, g_after):
     event_values_into(lr, wr, g_after)
     switched = False
     for c in range(g_after.shape[0]):
-        if g_before[c] < 0.0 and g_after[c] >= 0.0 and (wk.state[c] != 0 or _foot_on_segment(lk, wk, c)):
+        if g_before[c] < 0.0 and g_after[c] >= 0.0 and (wk.state[c] != 0 or _foot_on_segment(lr, wr, c)):
             switch_contact(lr, wr, c)
             switched = True
     if switched:

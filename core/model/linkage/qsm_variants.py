@@ -244,7 +244,7 @@ def _changes(lk, wk, g_before, g_after, psi, u, mode, d, probe, wanted):
     for c in range(g_after.shape[0]):
         wanted[c] = False
         if wk.state[c] == 0:
-            wanted[c] = g_before[c] < 0.0 and g_after[c] >= 0.0 and _foot_on_segment(lk, wk, c)
+            wanted[c] = g_before[c] < 0.0 and g_after[c] >= 0.0 and _foot_on_segment(lr, wr, c)
         elif g_after[c] >= 0.0:
             wanted[c] = contact_releases(lr, wr, c, psi, u, mode, d, probe)
         if wanted[c]:
