@@ -49,16 +49,17 @@ def _ksm_rows(paper, three) -> list[Row]:
     generic = _generic_ksm(paper.mechanisms["a"], grid)
     n_generic = generic()
     t_generic = seconds_per_call(generic) / n_generic
-    three_kernel = _generic_ksm(three.mechanisms["stick"], three.sweep.grid())
-    n_three = three_kernel()
-    t_three = seconds_per_call(three_kernel) / n_three
-    return [
-        Row("generic KSM, paper's finger as a linkage (a), 201 points + 2 events, per equilibrium [us] "
-            "(baseline: the closed forms, same grid; ratio = generic / closed)",
-            t_generic * 1e6, 3.0, t_closed * 1e6, t_generic / t_closed),
-        Row(f"generic KSM, three-phalanx finger (stick), {three.sweep.points} points, per equilibrium [us]",
-            t_three * 1e6, 6.0, None, None),
-    ]
+    rows = [Row("generic KSM, paper's finger as a linkage (a), 201 points + 2 events, per equilibrium [us] "
+                "(baseline: the closed forms, same grid; ratio = generic / closed)",
+                t_generic * 1e6, 3.0, t_closed * 1e6, t_generic / t_closed)]
+    for contacts in ("stick", "frictionless"):
+        kernel = _generic_ksm(three.mechanisms[contacts], three.sweep.grid())
+        n_three = kernel()
+        t_three = seconds_per_call(kernel) / n_three
+        rows.append(Row(f"generic KSM, three-phalanx finger ({contacts}), {three.sweep.points} points "
+                        f"+ {n_three - three.sweep.points} events, per equilibrium [us]",
+                        t_three * 1e6, 6.0, None, None))
+    return rows
 
 
 def _qsm_rows(paper) -> list[Row]:
