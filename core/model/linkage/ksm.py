@@ -46,6 +46,7 @@ RESIDUAL_TOL = 1e-10  # |S|_inf relative to the linkage's torque scale
 MAX_NEWTON = 60
 MAX_EVENTS_PER_POINT = 8
 EVENT_TOL = 5e-12  # event bracket width, relative to the sweep's range
+EVENT_FLOOR = 1e-15  # |g_c| this small, relative to the length scale, is g_c = 0 to round-off
 MIN_SUBSTEP = 5e-8  # smallest command increment tried, relative to the sweep's range
 STEP_FLOOR = 1e-13  # [rad] a Newton step this small is round-off: the point is converged
 LET_GO_STEPS = 16  # steps of the homotopy that releases a stick contact (``let_go``)
@@ -371,7 +372,8 @@ def state_mask(wk):
 
 @njit(cache=True)
 def locate_event(lk, wk, c, u_a, psi_a, u_b, psi_b, mode, tol, psi_out):
-    """u in [u_a, u_b] where g_c crosses 0 on the current path (Illinois, bracket to ``tol``).
+    """u in [u_a, u_b] where g_c crosses 0 on the current path (Illinois, bracket to ``tol``
+    or |g_c| to ``EVENT_FLOOR``).
 
     ``wk`` holds the equilibrium at (psi_b, u_b), with a K_M for its tangent, and
     ``wk.q_keep[2]`` the q of the one at (psi_a, u_a). Each bracket end keeps its q
@@ -393,8 +395,11 @@ def locate_event(lk, wk, c, u_a, psi_a, u_b, psi_b, mode, tol, psi_out):
     at_b = False  # wk holds the equilibrium at b
     a, b = u_a, u_b
     iters = 0
+    floor = EVENT_FLOOR * lk.scale[0]
     for _ in range(200):
-        if abs(b - a) <= tol or fb == 0.0:
+        # At |g_c| <= floor, b is the crossing to round-off: Illinois would go on halving
+        # fa, shrinking the bracket by about half a step per iteration, to no gain.
+        if abs(b - a) <= tol or abs(fb) <= floor:
             break
         x = b - fb * (b - a) / (fb - fa)
         if not (min(a, b) < x < max(a, b)) or not math.isfinite(x):
