@@ -177,10 +177,11 @@ def write_grasp_gif(ksm: dict, designs: dict, name: str, distal_length: float, f
 
 
 class FigureChild:
-    """``figures.pdf`` and the figures of ``CHILD_FIGURES`` (PNG + SVG) and ``grasp.gif``,
-    drawn by a forked child: the KSM figures and the GIF while this process runs the
-    error study, Fig. 6 once it is handed the data (``send_data``), and the pages of the
-    figures this process draws meanwhile and sends (``send_figure``, ``make_figures``).
+    """``figures.pdf`` and the figures of ``CHILD_FIGURES`` (PNG + SVG), drawn by a forked
+    child: the KSM figures while this process runs the error study, Fig. 6 once it is
+    handed the data (``send_data``), and the pages of the figures this process draws
+    meanwhile and sends (``send_figure``, ``make_figures``, which then draws ``grasp.gif``
+    here).
 
     ``start(ksm_files)`` (``gather``'s ``ksm_written``) forks the child, which reads the
     KSM datasets as ``read_data`` does and draws into a folder of its own in ``out_dir``;
@@ -226,15 +227,8 @@ class FigureChild:
         with PagedFigures(self.folder, FIGURES) as paged:
             for stem, make in ksm_figure_makers(ksm, designs, name, distal_length).items():
                 paged.write(stem, make())
-            # The GIF while the data are not here yet, else after Fig. 6, whose page the
-            # pages after it wait for.
-            gif_first = not receiver.poll()
-            if gif_first:
-                write_grasp_gif(ksm, designs, name, distal_length, self.folder)
             makers = figure_makers(self._unpickled(receiver.recv()))
             write_figures({stem: make for stem, make in makers.items() if stem in CHILD_FIGURES}, paged)
-            if not gif_first:
-                write_grasp_gif(ksm, designs, name, distal_length, self.folder)
             paged.expect(makers)
             for stem in iter(receiver.recv, None):
                 paged.write(stem, self._unpickled(stem), images=False)
@@ -312,9 +306,10 @@ def make_figures(data: ReportData, folder: Path, progress: Progress | None = Non
     """Write every figure into ``folder`` (PNG + SVG each, figures.pdf, grasp.gif).
     Returns stem -> file names written.
 
-    ``figure_child``, if started and sent the data, draws ``CHILD_FIGURES``, the GIF and
-    figures.pdf: the others are drawn here and sent to it for their pages, then its
-    files are moved in. Otherwise all are drawn here."""
+    ``figure_child``, if started and sent the data, draws ``CHILD_FIGURES`` and
+    figures.pdf: the others are drawn here and sent to it for their pages, then the GIF
+    is drawn here while the child ends, and its files are moved in. Otherwise all are
+    drawn here."""
     from core.report.figures import close
 
     makers = figure_makers(data)
@@ -327,6 +322,9 @@ def make_figures(data: ReportData, folder: Path, progress: Progress | None = Non
                 close(fig)
             _tick(progress, stem)
         figure_child.send_end()
+        # The GIF here while the child writes its last pages: this process is done
+        # with its figures by then, the child still has Fig. 6 and every page to write.
+        write_grasp_gif(data.ksm, data.designs, data.figure_mechanism, data.distal_length, folder)
         figure_child.collect(folder)
     else:
         with PagedFigures(folder, makers) as paged:
