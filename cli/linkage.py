@@ -17,7 +17,7 @@ def sweep(config, mechanisms, model, steps, variant, switching, out, overwrite):
     from core.linkage_study import PAPER_VARIANT, choose_kernels, planned_runs, sweep_study
 
     folder, overwrite = resolve_output(out, overwrite)
-    choose_kernels(config, mechanisms, model)
+    choose_kernels(config, mechanisms, model, [float(s) for s in steps or ()])
     cfg = load_linkage_config(config)
     steps = linkage_steps(steps, cfg)
     exact = switching != "paper"
@@ -48,7 +48,8 @@ def error_study(config, mechanism, steps, variants, variant_runs, out, overwrite
     from core.linkage_study import choose_kernels, error_study as run, format_command
 
     folder, overwrite = resolve_output(out, overwrite)
-    choose_kernels(config, [mechanism] if mechanism else None, "qsm")
+    choose_kernels(config, [mechanism] if mechanism else None, "qsm", [float(s) for s in steps or ()],
+                   len(variants or ["paper"]))
     cfg = load_linkage_config(config)
     steps = linkage_steps(steps, cfg)
     count = len(steps or cfg.qsm_steps) * len(variants or ["paper"])

@@ -53,7 +53,7 @@ def command(config, out, overwrite):
         from core.linkage_config import load_linkage_config
         from core.linkage_study import choose_kernels
         from core.report.linkage_report import build_linkage_report as build, planned_steps
-        choose_kernels(path, None, "qsm")  # compiled; what the cache lacks compiles in two children
+        choose_kernels(path, None, "report")  # compiled; what the cache lacks compiles in two children
         load, gifs = load_linkage_config, "a grasp GIF per mechanism"
     else:
         from core.config import load_config as load

@@ -101,10 +101,10 @@ class LinkageStudyConfig:
     resolved: dict = field(default_factory=dict)
 
 
-def load_linkage_config(path, text: str | None = None) -> LinkageStudyConfig:
-    """Read, check and compile the linkage config at ``path`` (or, given, its ``text``, a
-    linkage document made from that file). Raises ConfigError."""
-    file = str(path)
+def _read_head(file: str, text: str | None):
+    """The parts of a linkage config read before its linkage is compiled: (raw bytes,
+    text, document, reader, the base ``linkage`` mapping, command column, its dimension,
+    mechanisms mapping, sweep). Raises ConfigError."""
     raw = _read_bytes(file) if text is None else text.encode("utf-8")
     text = _decode(raw, file) if text is None else text
     data = _parse_yaml(text, file)
@@ -117,7 +117,23 @@ def load_linkage_config(path, text: str | None = None) -> LinkageStudyConfig:
     mechanisms = data.get("mechanisms") or {"default": {}}
     if not isinstance(mechanisms, dict):
         r.fail("mechanisms", "must be a mapping of mechanism name to overrides", mechanisms)
-    sweep = r.sweep(data["sweep"], dimension)
+    return raw, text, data, r, base, command, dimension, mechanisms, r.sweep(data["sweep"], dimension)
+
+
+def sweep_and_steps(path) -> tuple[CommandSweep, tuple[float, ...], list[str]]:
+    """The sweep, the QSM steps (SI, of the command's dimension) and the mechanism names
+    of the linkage config at ``path``, read without compiling its linkage: what sizes a
+    run before its kernels are imported (``core.linkage_study.run_work``). Raises
+    ConfigError."""
+    _, _, data, r, _, _, dimension, mechanisms, sweep = _read_head(str(path), None)
+    return sweep, r.qsm_steps(data.get("qsm", {}), dimension), list(mechanisms)
+
+
+def load_linkage_config(path, text: str | None = None) -> LinkageStudyConfig:
+    """Read, check and compile the linkage config at ``path`` (or, given, its ``text``, a
+    linkage document made from that file). Raises ConfigError."""
+    file = str(path)
+    raw, text, data, r, base, command, dimension, mechanisms, sweep = _read_head(file, text)
     # The base description first, so that its mistakes are named under ``linkage``;
     # then each mechanism, whose mistakes (from its overrides) are named under its key.
     r.compile("linkage", "", base, sweep)

@@ -350,28 +350,46 @@ def write_run(session, cfg: LinkageStudyConfig, run: LinkageRun, study: str, mac
     session.add(name, _entry(cfg, study, "mcap", run, frames=info["frames"]))
 
 
-def choose_kernels(path, mechanisms=None, model: str = "ksm") -> str | None:
+def choose_kernels(path, mechanisms=None, model: str = "ksm", steps=None,
+                   variants: int = 1) -> str | None:
     """Fix the kernel mode (``core.kernels.choose``) for a run on the linkage config at
-    ``path``, from the size of its KSM sweep read from the file itself: loading the
-    config closes the linkage's loops with the kernels, so the mode must be fixed
-    before. A QSM run (its steps are in the command's unit) counts as large. None,
-    and nothing fixed, when the file does not say (loading it then reports why)."""
+    ``path``, from its size (``run_work``, read from the file itself: loading the config
+    closes the linkage's loops with the kernels, so the mode must be fixed before).
+    ``model``: "ksm" or "qsm" (a sweep or an error study, ``steps`` [SI] as given on the
+    command line, else the config's, ``variants`` QSM variants), or anything else for a
+    run that always needs the compiled kernels (a report). None, and nothing fixed, when
+    the file does not say (loading it then reports why)."""
     from core import kernels
-    from core.config import config_document
 
-    if model != "ksm":
-        mode = kernels.compiled_run()
-    else:
+    if model in ("ksm", "qsm"):
         try:
-            data = config_document(path)
-            points, count = int(data["sweep"]["points"]), len(mechanisms or data["mechanisms"])
+            work = run_work(path, mechanisms, model, steps, variants)
         except Exception:  # noqa: BLE001 - any problem is the config loader's to report
             return None
-        mode = kernels.choose(points * count * kernels.LINKAGE_WEIGHT, groups=("linkage",))
+        mode = kernels.choose(work * kernels.LINKAGE_WEIGHT, groups=("linkage",))
+    else:
+        mode = kernels.compiled_run()
     # When compiled, the generic model's kernels the cache lacks compile in two children at
     # once, and this process only loads them.
     compile_in_children([], groups=("linkage",))
     return mode
+
+
+def run_work(path, mechanisms=None, model: str = "ksm", steps=None, variants: int = 1) -> int:
+    """The size of a run on the linkage config at ``path`` in equilibria or QSM steps (as
+    ``core.study_plan.run_work`` counts the paper's): the KSM's points, or each QSM
+    step's points with their exact KSM reference, for each of ``variants``, times the
+    mechanisms. Raises ConfigError."""
+    from core.linkage_config import sweep_and_steps
+    from core.model.grid import qsm_steps
+
+    sweep, config_steps, names = sweep_and_steps(path)
+    count = len(mechanisms or names)
+    if model != "qsm":
+        return sweep.points * count
+    points = sum(abs(qsm_steps(sweep.start, sweep.stop, s)) + 1
+                 for s in (steps or config_steps) if s > 0 and math.isfinite(s))
+    return 2 * points * variants * count
 
 
 def select_mechanisms(cfg: LinkageStudyConfig, names=None) -> list[str]:

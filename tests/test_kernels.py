@@ -91,9 +91,11 @@ def _provenance(path: Path) -> dict:
     return json.loads(pq.read_schema(path).metadata[b"finger.provenance"])
 
 
-@pytest.mark.parametrize("config, mechanisms, dataset", [(PAPER, ["-m", "a"], "ksm_a.parquet"),
-                                                       (THREE, [], "ksm_stick.parquet")],
-                         ids=["paper", "three-phalanx"])
+@pytest.mark.parametrize("config, mechanisms, dataset", [
+    (PAPER, ["-m", "a"], "ksm_a.parquet"),
+    (THREE, [], "ksm_stick.parquet"),
+    (THREE, ["-m", "stick", "--model", "qsm", "--step", "5deg"], "qsm_stick_5deg.parquet"),
+], ids=["paper", "three-phalanx", "three-phalanx-qsm"])
 def test_auto_runs_a_small_sweep_uncompiled_and_says_so(tmp_path, config, mechanisms, dataset):
     env = {**os.environ, jit.ENV: "auto", kernels.BACKGROUND_ENV: "0"}
     code = ("import sys, atexit\n"
@@ -131,6 +133,21 @@ def test_auto_picks_python_for_small_runs_only():
     assert kernels.auto_mode(run_work(cfg, ["a"], "qsm", [0.2e-3, 20e-6])) == "python"
     assert kernels.auto_mode(run_work(cfg, ["a"], "qsm")) == "compiled"  # the paper's steps, to 0.2 um
     assert kernels.auto_mode(kernels.PYTHON_MAX_WORK + 1) == "compiled"
+
+
+def test_auto_sizes_a_linkage_run_as_the_papers():
+    import math
+
+    from core.linkage_study import run_work
+
+    # configs/three-phalanx.yaml: 111 points from 0 to 110 deg, QSM steps 1 and 0.1 deg,
+    # mechanisms stick and frictionless.
+    assert run_work(THREE) == 2 * 111
+    assert run_work(THREE, ["stick"], "qsm") == 2 * ((110 + 1) + (1100 + 1))
+    assert run_work(THREE, None, "qsm", [math.radians(5)], variants=3) == 2 * 2 * 23 * 3
+    one_step = run_work(THREE, ["stick"], "qsm", [math.radians(5)]) * kernels.LINKAGE_WEIGHT
+    assert kernels.auto_mode(one_step) == "python"
+    assert kernels.auto_mode(run_work(THREE, None, "qsm") * kernels.LINKAGE_WEIGHT) == "compiled"
 
 
 def test_a_process_keeps_its_kernel_mode():
