@@ -381,15 +381,13 @@ def run_work(path, mechanisms=None, model: str = "ksm", steps=None, variants: in
     step's points with their exact KSM reference, for each of ``variants``, times the
     mechanisms. Raises ConfigError."""
     from core.linkage_config import sweep_and_steps
-    from core.model.grid import qsm_steps
+    from core.model.grid import qsm_run_points
 
     sweep, config_steps, names = sweep_and_steps(path)
     count = len(mechanisms or names)
     if model != "qsm":
         return sweep.points * count
-    points = sum(abs(qsm_steps(sweep.start, sweep.stop, s)) + 1
-                 for s in (steps or config_steps) if s > 0 and math.isfinite(s))
-    return 2 * points * variants * count
+    return 2 * qsm_run_points(sweep.start, sweep.stop, steps or config_steps) * variants * count
 
 
 def select_mechanisms(cfg: LinkageStudyConfig, names=None) -> list[str]:

@@ -214,9 +214,10 @@ class ForkedRecordings:
         while a run's computing time grows with its rows: the child of a shorter long
         run then writes while a longer one computes."""
         from core.datasets import PARALLEL_FRAMES
-        from core.study_plan import qsm_points
+        from core.model.grid import qsm_run_points
 
-        rows = {step: len(qsm_points(self.config, step)) for step in steps}
+        sweep = self.config.sweep
+        rows = {step: qsm_run_points(sweep.rho0_start, sweep.rho0_stop, [step]) for step in steps}
         return sorted(steps, key=lambda step: (rows[step] < PARALLEL_FRAMES, rows[step]))
 
     def start(self, run) -> None:

@@ -251,14 +251,12 @@ def run_work(config: StudyConfig, mechanisms=None, model: str = "ksm", steps=Non
     """The size of a run of ``model`` on ``mechanisms`` in ``core.kernels`` work units:
     the KSM's points, or each QSM step's points,
     each with its exact KSM reference, for each of ``variants``."""
-    from core.model.grid import qsm_steps
+    from core.model.grid import qsm_run_points
 
     names = select_mechanisms(config, mechanisms)
     sw = config.sweep
     if model == "qsm":
-        points = sum(abs(qsm_steps(sw.rho0_start, sw.rho0_stop, s)) + 1
-                     for s in (steps or config.qsm_steps) if s > 0 and math.isfinite(s))
-        work = 2 * points * variants
+        work = 2 * qsm_run_points(sw.rho0_start, sw.rho0_stop, steps or config.qsm_steps) * variants
     else:
         work = sw.points
     return work * len(names)
@@ -273,7 +271,7 @@ def plan_sweep(config, mechanisms, model, steps, check_reach=True):
         validate(config, names)
     steps = list(config.qsm_steps if not steps else steps) if model == "qsm" else []
     for step in steps:
-        qsm_points(config, step)
+        check_qsm_step(config, step)
     return names, steps
 
 
@@ -286,7 +284,7 @@ def plan_error_study(config, mechanism, steps, check_reach=True):
         validate(config, [name])
     steps = list(config.qsm_steps if not steps else steps)
     for step in steps:
-        qsm_points(config, step)
+        check_qsm_step(config, step)
     return name, steps
 
 

@@ -2,12 +2,21 @@
 fixes the kernel mode). SI units: rho0 and steps [m]."""
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
 def qsm_steps(rho0_start: float, rho0_stop: float, step: float) -> int:
     """Steps of a QSM run from ``rho0_start`` to ``rho0_stop`` [m] by ``step`` [m]."""
     return int(round((rho0_stop - rho0_start) / step))
+
+
+def qsm_run_points(start: float, stop: float, steps) -> int:
+    """Points of the QSM runs from ``start`` to ``stop``, one run per step of ``steps``
+    (each ``qsm_steps`` + 1; the command in SI: rho0 [m], or a linkage's). A step that is
+    not positive and finite counts none: the config's checks report it."""
+    return sum(abs(qsm_steps(start, stop, s)) + 1 for s in steps if s > 0 and math.isfinite(s))
 
 
 def qsm_grid(rho0_start: float, rho0_stop: float, step: float) -> np.ndarray:
