@@ -18,7 +18,7 @@ import math
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -101,10 +101,22 @@ class LinkageStudyConfig:
     resolved: dict = field(default_factory=dict)
 
 
-def _read_head(file: str, text: str | None):
-    """The parts of a linkage config read before its linkage is compiled: (raw bytes,
-    text, document, reader, the base ``linkage`` mapping, command column, its dimension,
-    mechanisms mapping, sweep). Raises ConfigError."""
+class _Head(NamedTuple):
+    """What a linkage config says before its linkage is compiled (``_read_head``)."""
+    raw: bytes
+    text: str
+    data: dict            # the whole document
+    reader: "_Reader"
+    base: dict            # the ``linkage`` mapping
+    command: str          # the command's column (rho0, angle0, torque)
+    dimension: Any        # the command's dimension
+    mechanisms: dict      # name -> overrides
+    sweep: "CommandSweep"
+
+
+def _read_head(file: str, text: str | None) -> _Head:
+    """Read the config at ``file`` (or, given, its ``text``) up to its sweep: the parts
+    that need no kernels. Raises ConfigError."""
     raw = _read_bytes(file) if text is None else text.encode("utf-8")
     text = _decode(raw, file) if text is None else text
     data = _parse_yaml(text, file)
@@ -117,7 +129,7 @@ def _read_head(file: str, text: str | None):
     mechanisms = data.get("mechanisms") or {"default": {}}
     if not isinstance(mechanisms, dict):
         r.fail("mechanisms", "must be a mapping of mechanism name to overrides", mechanisms)
-    return raw, text, data, r, base, command, dimension, mechanisms, r.sweep(data["sweep"], dimension)
+    return _Head(raw, text, data, r, base, command, dimension, mechanisms, r.sweep(data["sweep"], dimension))
 
 
 def sweep_and_steps(path) -> tuple[CommandSweep, tuple[float, ...], list[str]]:
@@ -125,8 +137,9 @@ def sweep_and_steps(path) -> tuple[CommandSweep, tuple[float, ...], list[str]]:
     of the linkage config at ``path``, read without compiling its linkage: what sizes a
     run before its kernels are imported (``core.linkage_study.run_work``). Raises
     ConfigError."""
-    _, _, data, r, _, _, dimension, mechanisms, sweep = _read_head(str(path), None)
-    return sweep, r.qsm_steps(data.get("qsm", {}), dimension), list(mechanisms)
+    head = _read_head(str(path), None)
+    return (head.sweep, head.reader.qsm_steps(head.data.get("qsm", {}), head.dimension),
+            list(head.mechanisms))
 
 
 def load_linkage_config(path, text: str | None = None) -> LinkageStudyConfig:
