@@ -39,7 +39,7 @@ def test_kinematics_and_statics_compile_for_refs_only():
     # A kernel loaded from the cache as part of its caller has no signature of its own;
     # one that Python called by value would have that one.
     for name, signatures in json.loads(kernels).items():
-        assert all(sig.startswith("(CPointer(") for sig in signatures), (name, signatures)
+        assert all(sig.startswith("(ArraysRef(") for sig in signatures), (name, signatures)
     assert json.loads(entries) == {"pose": 1, "configure": 1, "statics_into": 1}
 
 
