@@ -142,6 +142,15 @@ def sweep_and_steps(path) -> tuple[CommandSweep, tuple[float, ...], list[str]]:
             list(head.mechanisms))
 
 
+def unclosed_linkage(path) -> la.Linkage:
+    """The base linkage of the config at ``path`` as arrays, its loops not yet closed. No
+    kernel runs when the config names its coordinates, and the arrays have the types
+    of every linkage's: ``core.warmup`` compiles the statics for them while another
+    process compiles the kinematics. Raises ConfigError."""
+    head = _read_head(str(path), None)
+    return head.reader.compile("linkage", "", head.base, head.sweep, close=False)
+
+
 def load_linkage_config(path, text: str | None = None) -> LinkageStudyConfig:
     """Read, check and compile the linkage config at ``path`` (or, given, its ``text``, a
     linkage document made from that file). Raises ConfigError."""
@@ -283,7 +292,9 @@ class _Reader:
             out[name] = {str(p): self.point(v, f"{bkey}.points.{p}") for p, v in pts.items()}
         return out
 
-    def compile(self, name, description, d, sweep) -> CompiledLinkage:
+    def compile(self, name, description, d, sweep, close: bool = True):
+        """The ``CompiledLinkage`` of description ``d``; with ``close`` False, its bare
+        ``Linkage`` (``_Builder.build``)."""
         bodies = self.bodies(d["bodies"], "linkage.bodies")
         joints = self.joints(d["joints"], "linkage.joints", bodies)
         springs = self.springs(d.get("springs") or {}, "linkage.springs", bodies)
@@ -298,7 +309,7 @@ class _Reader:
                 if c not in joints:
                     self.fail(f"linkage.coordinates[{i}]", f"unknown joint; joints: {', '.join(joints)}", c)
         return _Builder(self, name, description, d, bodies, joints, springs, phalanges, contacts,
-                        actuator, coords, sweep).build()
+                        actuator, coords, sweep).build(close)
 
     def joints(self, data, key, bodies):
         if not isinstance(data, dict) or not data:
@@ -403,7 +414,9 @@ class _Builder:
         self.phalanges, self.contacts, self.actuator = phalanges, contacts, actuator
         self.coords, self.sweep = coords, sweep
 
-    def build(self) -> CompiledLinkage:
+    def build(self, close: bool = True):
+        """The ``CompiledLinkage``, or with ``close`` False the ``Linkage`` before its loops
+        are closed at the rest angles and its stiffness checked."""
         body_names = [GROUND] + [b for b in self.bodies if b != GROUND]
         index = {b: i for i, b in enumerate(body_names)}
         tree, cuts, parent_of = self._spanning_tree(body_names)
@@ -414,7 +427,7 @@ class _Builder:
                                           f"{L} loops leave {n} degrees of freedom", list(self.joints))
         arrays = self._arrays(body_names, index, tree, cuts, parent_of)
         lk = self._with_coordinates(arrays, tree, n)
-        return self._checked(lk, body_names, tree, cuts)
+        return self._checked(lk, body_names, tree, cuts) if close else lk
 
     # -- topology --
     def _spanning_tree(self, body_names):

@@ -35,6 +35,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import SimpleNamespace
 
 #: The kernel groups, in the order the report needs them: "ksm", what a KSM sweep runs
 #: (the sweep, its derived columns and stiffness terms, the checks' geometry), and
@@ -123,48 +124,104 @@ def compile_polish(variants=()) -> None:
     distal_angles(rows, p)
 
 
-def _linkage_example():
-    """(the compiled linkage of configs/three-phalanx.yaml's first mechanism, a short
-    command grid): any linkage's kernels have the same argument types."""
-    import numpy as np
-
-    from core.linkage_config import load_linkage_config
-
-    cfg = load_linkage_config(Path(__file__).resolve().parents[1] / "configs" / "three-phalanx.yaml")
-    cl = next(iter(cfg.mechanisms.values()))
-    return cl, np.linspace(cfg.sweep.start, cfg.sweep.start + 0.01 * (cfg.sweep.stop - cfg.sweep.start), 3)
+#: The linkage config whose kernels the warm-up compiles (any linkage's have the same types).
+_LINKAGE_EXAMPLE = Path(__file__).resolve().parents[1] / "configs" / "three-phalanx.yaml"
 
 
-def compile_linkage_ksm(variants=()) -> None:
-    """Run, once, the generic model's config loading (loop closure, statics) and KSM sweep."""
-    from core.model.linkage import api
+def _linkage_types():
+    """(types of a ``Linkage`` and a ``Work`` as Python passes them, the same as the
+    kernels pass them to each other (refs), the scalar and array types of the other
+    arguments by name): those of every linkage, read from the example's base linkage
+    before its loops are closed (no kernel runs)."""
+    from numba import typeof, types
 
-    cl, grid = _linkage_example()
-    api.ksm_rows(cl.linkage, cl.q_closed, cl.mode_sign, grid)
+    from core.linkage_config import unclosed_linkage
+    from core.model.linkage import arrays
+    from core.model.linkage.ref_type import ArraysRef
+
+    lk = unclosed_linkage(_LINKAGE_EXAMPLE)
+    value = (typeof(lk), typeof(arrays.new_work(lk)))
+    ref = tuple(ArraysRef(t) for t in value)
+    scalars_and_arrays = SimpleNamespace(
+        index=types.int64, real=types.float64, flag=types.boolean, default_true=types.Omitted(True),
+        vector=types.float64[::1], matrix=types.float64[:, ::1])
+    return value, ref, scalars_and_arrays
 
 
-#: Longest wait [s] of the linkage's QSM child for the other one's config-loading kernels.
+def linkage_compile_plan() -> dict[str, list]:
+    """What the two "linkage" children compile, stage by stage: stage -> [(kernel,
+    argument types)], the types those of the kernel's callers (a kernel compiled for
+    other types would be compiled again when called). Compiled without being run,
+    each stage in order, the stages in ``LINKAGE_STAGES`` order per child:
+
+    - "kinematics": the loop closure and its derivatives, which every other kernel
+      calls;
+    - "ksm": the KSM sweep, the longest to compile;
+    - "statics": the statics, the transmission, the event values and contact switches
+      that the KSM and the QSM share, and what loading a config runs of the statics:
+      none of them calls the kinematics, so the other child compiles them meanwhile;
+    - "loading and qsm": what loading a config runs of the kinematics, the paper QSM
+      and the derived columns, once the kinematics are cached.
+    """
+    from core.model.linkage import api, entry, kinematics, ksm, points, qsm, statics
+
+    value, ref, t = _linkage_types()
+    return {
+        "kinematics": [(kinematics.configure, (*ref, t.vector, t.real, t.flag))],
+        "ksm": [(ksm.sweep, (*value, t.vector, t.vector, t.real, t.real, t.flag, t.matrix))],
+        "statics": [
+            (statics.statics_into, (*ref, t.real, t.flag)),
+            (statics.transmission_into, (*ref, t.vector)),
+            (ksm.event_values_into, (*ref, t.vector)),
+            (ksm._foot_on_segment, (*ref, t.index)),
+            (ksm.switch_contact, (*ref, t.index)),
+            (ksm._write_row, (*ref, t.matrix, t.index, t.real, t.real, t.real, t.real)),
+            (statics.joint_angle, (*value, t.index)),
+            (statics.spring_length, (*value, t.index)),
+            (entry.statics_into, (*value, t.real, t.flag)),
+            (api.unloaded_command, value)],
+        "loading and qsm": [
+            (entry.pose, value),
+            (entry.closure_residual, value),
+            (entry.closure_jacobian, value),
+            (entry.configure, (*value, t.vector, t.real, t.default_true)),
+            (kinematics.assembly_sign, value),
+            (qsm.sweep, (*value, t.vector, t.vector, t.real, t.matrix)),
+            (points._evaluate, (*value, t.matrix, t.real, t.matrix))],
+    }
+
+
+#: Each "linkage" child's stages of ``linkage_compile_plan``, in order.
+LINKAGE_STAGES = {"linkage_ksm": ("kinematics", "ksm"), "linkage_qsm": ("statics", "loading and qsm")}
+#: Longest wait [s] of the linkage's QSM child for the other one's kinematics.
 LINKAGE_LOAD_WAIT = 300.0
 
 
+def _compile_stage(plan: dict, stage: str) -> None:
+    for kernel, argument_types in plan[stage]:
+        kernel.compile(argument_types)
+
+
+def compile_linkage_ksm(variants=()) -> None:
+    """Compile the generic model's kinematics, then its KSM sweep (``linkage_compile_plan``)."""
+    plan = linkage_compile_plan()
+    for stage in LINKAGE_STAGES["linkage_ksm"]:
+        _compile_stage(plan, stage)
+
+
 def compile_linkage_qsm(variants=()) -> None:
-    """Run, once, the generic model's paper QSM and derived columns, from the closed rest
-    configuration (not through its KSM, which the other child is compiling). Loading
-    the config compiles the loop closure and statics that both children need: this one
-    first waits for the other to have cached them, and then loads them."""
-    import numpy as np
+    """Compile the generic model's statics, then, once the other child has cached the
+    kinematics (or after ``LINKAGE_LOAD_WAIT``), what loading a config runs, the QSM
+    and the derived columns (``linkage_compile_plan``)."""
+    from core.model.linkage import kinematics
 
-    from core.model.linkage import api, entry, ksm, points
-
+    plan = linkage_compile_plan()
+    first, then = LINKAGE_STAGES["linkage_qsm"]
+    _compile_stage(plan, first)
     deadline = time.monotonic() + LINKAGE_LOAD_WAIT
-    while not (is_cached(entry.statics_into) or is_cached(ksm.sweep)) and time.monotonic() < deadline:
+    while not is_cached(kinematics.configure) and time.monotonic() < deadline:
         time.sleep(POLL_SECONDS)
-    cl, grid = _linkage_example()
-    lk = cl.linkage
-    start = np.zeros(ksm.row_width(lk))
-    start[ksm.R_Q:ksm.R_Q + lk.tj_parent.shape[0]] = cl.q_closed
-    rows = api.qsm_rows(lk, start, cl.mode_sign, grid)
-    points.evaluate(lk, rows, cl.mode_sign)
+    _compile_stage(plan, then)
 
 
 def compile_tasks(tasks, variants) -> None:
@@ -373,9 +430,9 @@ LOCK_NAME = "finger-compile.lock"
 
 
 def compile_linkage_kernels() -> None:
-    """Run, once, the generic model's design-map fast path and the "linkage" group's
-    tasks (config loading, KSM, QSM and derived columns on configs/three-phalanx.yaml),
-    one after the other in this process (fills the cache)."""
+    """Run, once, the generic model's design-map fast path, and compile the "linkage"
+    group's tasks (``linkage_compile_plan``) one after the other in this process
+    (fills the cache)."""
     from core.linkage_design_map import warm_up
 
     warm_up()

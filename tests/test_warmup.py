@@ -1,6 +1,7 @@
 """The background compile used by `finger report`: its children run the kernels they name
 and exit cleanly, a task already cached starts no child, and a group waited for is the
 one waited for, the other's child compiling on."""
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -10,6 +11,7 @@ from numba import njit
 from core import warmup
 from core.warmup import GROUPS, TASKS, group_kernels, is_cached, start_background_compile
 
+ROOT = Path(__file__).resolve().parents[1]
 VARIANTS = ["paper", "event+corrector"]
 
 
@@ -43,6 +45,63 @@ def test_linkage_children_run_their_kernels(monkeypatch):
     assert started.succeeded("linkage")
     monkeypatch.undo()
     assert all(is_cached(k) for k in group_kernels("linkage", []))
+
+
+CHILDREN = """
+from core.model import jit
+jit.choose("compiled")
+from core import warmup
+started = warmup.start_background_compile([], groups=("linkage",))
+for child in started.children:
+    child.process.wait()
+assert started.succeeded("linkage")
+"""
+
+RUN = """
+import json
+from numba.core import event
+from core.model import jit
+jit.choose("compiled")
+compiled = []
+
+class Recorder(event.Listener):
+    def on_start(self, ev):
+        fn = ev.data["dispatcher"].py_func
+        compiled.append(f"{fn.__module__}.{fn.__qualname__} {ev.data['args']}")
+
+    def on_end(self, ev):
+        pass
+
+event.register("numba:compile", Recorder())
+from core.linkage_config import load_linkage_config
+from core.model.linkage import api, points
+cfg = load_linkage_config("configs/paper-linkage.yaml")
+cl, grid = cfg.mechanisms["a"], cfg.sweep.grid()[:3]
+rows = api.ksm_rows(cl.linkage, cl.q_closed, cl.mode_sign, grid)
+points.evaluate(cl.linkage, api.qsm_rows(cl.linkage, rows[0], cl.mode_sign, grid), cl.mode_sign)
+print(json.dumps([c for c in compiled if c.startswith("core.")]))
+from core import warmup
+print(json.dumps([f"{stage}: {kernel.__name__}" for stage, kernels in warmup.linkage_compile_plan().items()
+                  for kernel, types in kernels
+                  if [key[0] for key in kernel._cache._cache_file._load_index()] != [tuple(types)]]))
+"""
+
+
+def test_linkage_children_compile_what_a_run_calls(tmp_path):
+    """On an empty cache, the two "linkage" children compile every kernel for the argument
+    types its callers pass (``warmup.linkage_compile_plan``): a run of a linkage's config
+    loading, KSM, QSM and derived columns afterwards compiles none of the model's kernels,
+    and each planned kernel was compiled for its planned types only (a kernel planned
+    for other types than its callers pass would hold theirs too)."""
+    import json
+
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba")}
+    subprocess.run([sys.executable, "-c", CHILDREN], cwd=ROOT, env=env, check=True)
+    done = subprocess.run([sys.executable, "-c", RUN], cwd=ROOT, env=env, check=True,
+                          capture_output=True, text=True)
+    compiled_by_the_run, planned_for_other_types = (json.loads(line) for line in done.stdout.splitlines()[-2:])
+    assert compiled_by_the_run == []
+    assert planned_for_other_types == []
 
 
 def test_no_child_for_cached_kernels():
