@@ -663,9 +663,9 @@ def check_held(lk: la.Linkage, wk, gap: float = 0.0) -> None:
     """The static half of ``close_at_rest``: raise RestClosureError unless the actuator and
     springs hold every degree of freedom at the configuration ``wk`` is posed at (``wk``'s
     statics arrays are overwritten)."""
-    from core.model.linkage import entry
+    from core.model.linkage import api, entry
 
-    entry.statics_into(lk, wk, _unloaded_command(lk, wk), True)
+    entry.statics_into(lk, wk, api.unloaded_command(lk, wk), True)
     K = 0.5 * (wk.K + wk.K.T)
     eig, vec = np.linalg.eigh(K)
     if not (eig[0] > 1e-9 * max(abs(eig[-1]), 1e-300)):
@@ -682,16 +682,3 @@ def _cut_branches(lk, wk):
         a = statics.joint_angle(lk, wk, J)
         w0[J] += 2 * math.pi * round((lk.rest_joint[J] - a) / (2 * math.pi))
     return lk._replace(w0=w0)
-
-
-def _unloaded_command(lk, wk):
-    """The command at which the actuator is unloaded at the configuration ``wk`` holds."""
-    from core.model.linkage import statics
-
-    kind = int(lk.act_kind[0])
-    if kind == la.PRISMATIC:
-        return statics.spring_length(lk, wk, int(lk.act_index[0]))
-    if kind == la.ROTARY:
-        return statics.joint_angle(lk, wk, int(lk.act_index[0]))
-    return 0.0
-

@@ -158,8 +158,9 @@ def linkage_compile_plan() -> dict[str, list]:
       calls;
     - "ksm": the KSM sweep, the longest to compile;
     - "statics": the statics, the transmission, the event values and contact switches
-      that the KSM and the QSM share, and what loading a config runs of the statics:
-      none of them calls the kinematics, so the other child compiles them meanwhile;
+      that the KSM and the QSM share, and what loading a config runs of the statics
+      (the cut joints' angles, the actuator's unloaded command): none of them calls
+      the kinematics, so the other child compiles them meanwhile;
     - "loading and qsm": what loading a config runs of the kinematics, the paper QSM
       and the derived columns, once the kinematics are cached.
     """
@@ -177,7 +178,6 @@ def linkage_compile_plan() -> dict[str, list]:
             (ksm.switch_contact, (*ref, t.index)),
             (ksm._write_row, (*ref, t.matrix, t.index, t.real, t.real, t.real, t.real)),
             (statics.joint_angle, (*value, t.index)),
-            (statics.spring_length, (*value, t.index)),
             (entry.statics_into, (*value, t.real, t.flag)),
             (api.unloaded_command, value)],
         "loading and qsm": [
