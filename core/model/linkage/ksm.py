@@ -37,7 +37,7 @@ import numpy as np
 
 from core.model.jit import njit
 from .arrays import STICK, V_CUR, V_GUESS, V_STEP, V_T, V_TRIAL
-from .refs import as_ref, flag, views
+from .refs import as_ref, copy_into, flag, views
 from .kinematics import configure, derivatives, solve_in_place, world_point
 from .statics import contact_axes, line_depth, release_value, statics_into, transmission_into
 
@@ -72,12 +72,12 @@ def _max_abs(v):
 
 @njit(cache=True, inline='always')
 def _keep(wk, slot):
-    wk.q_keep[slot, :] = wk.q
+    copy_into(wk.q_keep[slot], wk.q)
 
 
 @njit(cache=True, inline='always')
 def _restore(wk, slot):
-    wk.q[:] = wk.q_keep[slot]
+    copy_into(wk.q, wk.q_keep[slot])
 
 
 @njit(cache=True)
@@ -232,7 +232,7 @@ def _predict(lk, wk, psi_from, du, out, psi_back, h_back):
     if du != 0.0 and _tangent(lr, wr, wk.vec[V_T]):
         _extrapolate(psi_from, wk.vec[V_T], du, out, psi_back, h_back)
     else:
-        out[:] = psi_from
+        copy_into(out, psi_from)
 
 
 @njit(cache=True)
@@ -266,7 +266,7 @@ def solve_from(lk, wk, psi_from, u_from, u_to, mode, psi_out, have_K, psi_back, 
         status, it, _ = newton(lr, wr, guess, u_to, mode)
         total += it
         if status == OK:
-            psi_out[:] = guess
+            copy_into(psi_out, guess)
             return OK, total
     cur = wk.vec[V_CUR]
     parts = 2
@@ -287,9 +287,9 @@ def solve_from(lk, wk, psi_from, u_from, u_to, mode, psi_out, have_K, psi_back, 
             if status != OK:
                 good = False
             else:
-                cur[:] = guess
+                copy_into(cur, guess)
         if good:
-            psi_out[:] = cur
+            copy_into(psi_out, cur)
             return OK, total
         if status == OUT_OF_WORKSPACE:
             return status, total
@@ -388,7 +388,7 @@ def locate_event(lk, wk, c, u_a, psi_a, u_b, psi_b, mode, tol, psi_out):
     Ta, Tb = np.empty(n), np.empty(n)
     fb = event_value(lr, wr, c)
     _tangent(lr, wr, Tb)
-    wk.q[:] = qa
+    copy_into(wk.q, qa)
     evaluate(lr, wr, pa, u_a, mode)
     fa = event_value(lr, wr, c)
     _tangent(lr, wr, Ta)
@@ -410,12 +410,12 @@ def locate_event(lk, wk, c, u_a, psi_a, u_b, psi_b, mode, tol, psi_out):
             p_end, q_end, T_end, u_end, p_other, u_other = pb, qb, Tb, b, pa, a
         else:
             p_end, q_end, T_end, u_end, p_other, u_other = pa, qa, Ta, a, pb, b
-        wk.q[:] = q_end
+        copy_into(wk.q, q_end)
         _extrapolate(p_end, T_end, x - u_end, pc, p_other, u_end - u_other)
         status, it, _ = newton(lr, wr, pc, x, mode)
         iters += it
         if status != OK:
-            wk.q[:] = q_end
+            copy_into(wk.q, q_end)
             status, it = solve_from(lr, wr, p_end, u_end, x, mode, pc, flag(False), p_other, u_end - u_other)
             iters += it
         if status != OK:
@@ -423,20 +423,20 @@ def locate_event(lk, wk, c, u_a, psi_a, u_b, psi_b, mode, tol, psi_out):
         fx = event_value(lr, wr, c)
         if fx * fb < 0.0:
             a, fa = b, fb
-            pa[:] = pb
-            qa[:] = qb
-            Ta[:] = Tb
+            copy_into(pa, pb)
+            copy_into(qa, qb)
+            copy_into(Ta, Tb)
         else:
             fa *= 0.5
         b, fb = x, fx
-        pb[:] = pc
-        qb[:] = wk.q
+        copy_into(pb, pc)
+        copy_into(qb, wk.q)
         _tangent(lr, wr, Tb)
         at_b = True
     if not at_b:
-        wk.q[:] = qb
+        copy_into(wk.q, qb)
         evaluate(lr, wr, pb, b, mode)
-    psi_out[:] = pb
+    copy_into(psi_out, pb)
     return OK, b, iters
 
 
@@ -477,14 +477,14 @@ def sweep(lk, wk, us, psi_start, u_unloaded, mode, exact, out):
     g_prev, g_new, g_before = np.empty(C), np.empty(C), np.empty(C)
     status, it, _ = newton(lr, wr, prev, u_unloaded, mode)
     if status != OK:
-        prev[:] = psi_start
+        copy_into(prev, psi_start)
         if not configure(lr, wr, prev, mode, flag(True)):
             return 0, OUT_OF_WORKSPACE, 0, us[0]
     have_K = status == OK
     _keep(wk, 2)
     u_prev = u_unloaded
     event_values_into(lr, wr, g_prev)
-    g_before[:] = g_prev
+    copy_into(g_before, g_prev)
     row = int(0)  # a plain int64, as ``first`` below
     for k in range(us.shape[0]):
         u = us[k]
@@ -499,7 +499,7 @@ def sweep(lk, wk, us, psi_start, u_unloaded, mode, exact, out):
             if status != OK:
                 return row, status, k, u
             res = _max_abs(wk.S)
-            g_before[:] = g_prev
+            copy_into(g_before, g_prev)
             event_values_into(lr, wr, g_prev)
         else:
             target = u
@@ -532,18 +532,18 @@ def sweep(lk, wk, us, psi_start, u_unloaded, mode, exact, out):
                             continue  # the line passed the object point off the segment
                         if first < 0 or abs(u_c - u_prev) < abs(first_u - u_prev):
                             first, first_u, it = c, u_c, it_c
-                            ev_first[:] = ev
+                            copy_into(ev_first, ev)
                             _keep(wk, 4)  # q of the earliest event's equilibrium
                 if first < 0:
                     if located:  # wk holds a located event's equilibrium: back to the step's
                         _restore(wk, 3)
                         evaluate(lr, wr, psi, target, mode)
-                    g_prev[:] = g_new
+                    copy_into(g_prev, g_new)
                     if target == u:
                         break
-                    back[:] = prev
+                    copy_into(back, prev)
                     h_back = target - u_prev
-                    prev[:] = psi
+                    copy_into(prev, psi)
                     _keep(wk, 2)
                     u_prev = target
                     target = u
@@ -552,7 +552,7 @@ def sweep(lk, wk, us, psi_start, u_unloaded, mode, exact, out):
                 if events > MAX_EVENTS_PER_POINT:
                     return row, NOT_CONVERGED, k, target
                 u_e = first_u
-                ev[:] = ev_first
+                copy_into(ev, ev_first)
                 _restore(wk, 4)
                 evaluate(lr, wr, ev, u_e, mode)
                 # The event row is the equilibrium reached, in the state after the switch.
@@ -573,16 +573,16 @@ def sweep(lk, wk, us, psi_start, u_unloaded, mode, exact, out):
                     # Reached again only once its line has first left the object point
                     # (after a snap the phalanx may lie past it, without contact).
                     g_prev[first] = max(g_prev[first], 0.0)
-                prev[:] = ev
+                copy_into(prev, ev)
                 _keep(wk, 2)
                 u_prev = u_e
                 h_back = 0.0  # a new path starts at the event
                 target = u
         _write_row(lr, wr, out, row, u, 0.0, float(iters), res)
         row += 1
-        back[:] = prev
+        copy_into(back, prev)
         h_back = u - u_prev
-        prev[:] = psi
+        copy_into(prev, psi)
         _keep(wk, 2)
         u_prev = u
     return row, OK, -1, 0.0

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from core.model.jit import njit
-from .refs import as_ref, flag, views
+from .refs import as_ref, copy_into, flag, views
 from .kinematics import configure
 from .ksm import (OK, OUT_OF_WORKSPACE, NOT_CONVERGED, _foot_on_segment, _write_row,
                   event_values_into, switch_contact)
@@ -38,7 +38,7 @@ def paper_step(lk, wk, psi, u, du, mode, T, g_before, g_after):
             switched = True
     if switched:
         event_values_into(lr, wr, g_after)
-    g_before[:] = g_after
+    copy_into(g_before, g_after)
     return OK
 
 

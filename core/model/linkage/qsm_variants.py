@@ -43,7 +43,7 @@ import numpy as np
 
 from core.model.jit import njit
 from core.model.variant_names import DEFAULT_VARIANT, VARIANTS, canonical_variant  # noqa: F401
-from .refs import as_ref, flag, views
+from .refs import as_ref, copy_into, flag, views
 from .kinematics import configure
 from .ksm import (NOT_CONVERGED, OK, OUT_OF_WORKSPACE, _foot_on_segment, _newton_step, _write_row,
                   event_value, event_values_into, switch_contact)
@@ -273,7 +273,7 @@ def variant_sweep(lk, wk, us, psi_start, mode, event, heun, corrector, tol, out)
         x[X_FIRST], x[X_PROBE])
     g_before, g_after = np.empty(C), np.empty(C)
     wanted = np.zeros(C, dtype=np.bool_)
-    psi[:] = psi_start
+    copy_into(psi, psi_start)
     if not configure(lr, wr, psi, mode, flag(True)):
         return 0, OUT_OF_WORKSPACE, 0
     _write_row(lr, wr, out, 0, us[0], 0.0, 0.0, 0.0)
@@ -319,7 +319,7 @@ def variant_sweep(lk, wk, us, psi_start, mode, event, heun, corrector, tol, out)
                 changes = _changes(lr, wr, g_before, g_after, nxt, u_next, mode, d, probe, wanted)
             if changes == 0:
                 if corrector:
-                    T0[:] = Tn
+                    copy_into(T0, Tn)
                     have_T = True
                 break
             if not event:  # the paper's end-of-step switching, for the next step
@@ -339,20 +339,20 @@ def variant_sweep(lk, wk, us, psi_start, mode, event, heun, corrector, tol, out)
                     return row, status, k
                 if first < 0 or abs(s) < abs(first_s):
                     first, first_s, first_it = c, s, it
-                    first_ev[:] = ev
+                    copy_into(first_ev, ev)
             if not configure(lr, wr, first_ev, mode, flag(True)):
                 return row, OUT_OF_WORKSPACE, k
             switch_contact(lr, wr, first)
             u_now = u_now + first_s
-            psi[:] = first_ev
+            copy_into(psi, first_ev)
             _write_row(lr, wr, out, row, u_now, 1.0, float(iters + first_it), 0.0)
             row += 1
             iters = 0
             event_values_into(lr, wr, g_before)
             if (u_next - u_now) * du <= 0.0:  # the event ends the step
-                nxt[:] = psi
+                copy_into(nxt, psi)
                 break
-        psi[:] = nxt
+        copy_into(psi, nxt)
         if corrector and not have_T:
             # A switch after the corrector: the next tangent is the new state's, from
             # statics at nxt, which needs its second derivatives.

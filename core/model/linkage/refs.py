@@ -24,6 +24,18 @@ def flag(value):
     return value == True  # noqa: E712 (the comparison is what drops the literal type)
 
 
+@njit(cache=True, inline='always')
+def copy_into(dst, src):
+    """``dst[:] = src`` for two 1-D arrays of one length, as a loop. Numba's slice
+    assignment checks the shapes with an error message it formats at run time, and
+    compiling that formatting costs each process that compiles a kernel with one about
+    2 s; this raises with a fixed message instead. Same values copied."""
+    if src.shape[0] != dst.shape[0]:
+        raise ValueError("copy_into: the arrays' lengths differ")
+    for i in range(dst.shape[0]):
+        dst[i] = src[i]
+
+
 def _references():
     """(as_ref, views): how the compiled kernels pass a ``Linkage`` and a ``Work`` to each other.
 

@@ -23,7 +23,7 @@ from core.model.jit import njit
 from . import api, ksm
 from .kinematics import configure
 from .qsm import paper_step
-from .refs import as_ref, flag, views
+from .refs import as_ref, copy_into, flag, views
 
 
 @njit(cache=True)
@@ -33,15 +33,15 @@ def _advance(lk, wk, psi, u, du, mode, T, g_before, g_after, backup):
     On failure psi, q and the contact states are as before the step (``wk`` posed there again)."""
     lr, wr = as_ref(lk), as_ref(wk)  # passed on to the kernels called below
     lk, wk = views(lr), views(wr)
-    backup[:] = psi
+    copy_into(backup, psi)
     states, q = wk.state.copy(), wk.q.copy()
     status = paper_step(lr, wr, psi, u, du, mode, T, g_before, g_after)
     if status != ksm.OK:
-        psi[:] = backup
-        wk.state[:] = states
-        wk.q[:] = q
+        copy_into(psi, backup)
+        copy_into(wk.state, states)
+        copy_into(wk.q, q)
         configure(lr, wr, psi, mode, flag(True))
-        wk.q[:] = q  # lambda as it was to the bit (closure moved it by round-off)
+        copy_into(wk.q, q)  # lambda as it was to the bit (closure moved it by round-off)
     return status
 
 
