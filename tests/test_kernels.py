@@ -215,3 +215,24 @@ def test_a_singular_design_fails_alike_uncompiled(tmp_path):
                            "sweep", str(config), "-m", "a"], cwd=ROOT, env=env, capture_output=True, text=True)
     assert proc.returncode == 3, proc.stderr
     assert "mechanism a (ksm-exact): numerical failure in the model (division by zero)" in proc.stderr
+
+
+def test_bound_call_is_the_kernels_entry_point_for_the_types_given():
+    """``jit.bound_call`` (what the steppers call at each step): the compiled entry point
+    for the types of the arguments given, which computes what the dispatcher does."""
+    import numpy as np
+
+    from core.model import jit
+
+    @jit.njit(cache=False)
+    def add_into(out, x):
+        out[0] += x
+        return out[0]
+
+    out = np.zeros(1)
+    bound = jit.bound_call(add_into, (out, 0.0))
+    if jit.mode() == jit.PYTHON:
+        assert bound is add_into
+    else:
+        assert bound is not add_into and len(add_into.signatures) == 1
+    assert bound(out, 2.5) == 2.5 and add_into(out, 0.5) == 3.0 and out[0] == 3.0

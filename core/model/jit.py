@@ -90,6 +90,20 @@ def njit(function=None, **options):
     return decorate if function is None else decorate(function)
 
 
+def bound_call(kernel, args):
+    """A callable that runs ``kernel`` on arguments of the types of ``args``: its compiled
+    entry point for those types (compiled, or loaded from the cache, now), or, uncompiled,
+    ``kernel`` itself. For a caller that calls one kernel again and again with arguments
+    of fixed types (a stepper in a control loop): the dispatcher works out the type of
+    every argument at each call, which for a NamedTuple of arrays takes longer than the
+    kernel. The entry point checks no types: every call must pass the same types."""
+    if mode() == PYTHON:
+        return kernel
+    from numba import typeof
+
+    return kernel.compile(tuple(typeof(a) for a in args))
+
+
 def _nan_outside(fn):
     """``fn`` (a math function), returning NaN where Python's raises a domain error."""
     def call(x):

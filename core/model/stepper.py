@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .jit import njit
+from .jit import bound_call, njit
 
 from . import api, ksm
 from .mechanism import fill_springs, new_workspace
@@ -61,18 +61,19 @@ class QSMStepper:
         self._ws = new_workspace()
         self._T = np.empty(2)
         fill_springs(self._p, state, self._ws)
+        self._step = bound_call(_advance, (self._x, self._p, self._ws, self._T, 0.0, 0.0))
 
     def step(self, drho0: float) -> tuple[float, float]:
         """rho0 += drho0 [m]; returns the new (th_p, th_1) [rad]."""
-        return self._advance(drho0, self._x[X_RHO0] + drho0)
+        return self._advance(float(drho0), float(self._x[X_RHO0] + drho0))
 
     def step_to(self, rho0: float) -> tuple[float, float]:
         """One step to the commanded ``rho0`` [m] exactly (drho0 = rho0 - current rho0)."""
-        return self._advance(rho0 - self._x[X_RHO0], rho0)
+        return self._advance(float(rho0 - self._x[X_RHO0]), float(rho0))
 
     def _advance(self, drho0, rho0_new):
         x = self._x
-        status = _advance(x, self._p, self._ws, self._T, drho0, rho0_new)
+        status = self._step(x, self._p, self._ws, self._T, drho0, rho0_new)
         if status != ksm.OK:
             api._raise_for(status, float(x[X_RHO0]), self._p)
         return x[X_THP], x[X_TH1]

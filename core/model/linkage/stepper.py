@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 from core.model.errors import LinkageWorkspaceExit
-from core.model.jit import njit
+from core.model.jit import bound_call, njit
 from . import api, ksm
 from .kinematics import configure
 from .qsm import paper_step
@@ -64,6 +64,13 @@ class LinkageQSMStepper:
         if not configure(lk, self._wk, self._psi, self._mode):
             raise LinkageWorkspaceExit(self._u)
         ksm.event_values_into(lk, self._wk, self._g_before)
+        self._step = bound_call(_advance, self._step_arguments(0.0))
+
+    def _step_arguments(self, du: float) -> tuple:
+        """``_advance``'s arguments for a step of ``du`` from the current command (the
+        same types at every step: ``bound_call``)."""
+        return (self._lk, self._wk, self._psi, self._u, du, self._mode, self._T,
+                self._g_before, self._g_after, self._backup)
 
     @classmethod
     def at_equilibrium(cls, lk, q_closed, mode_sign: float, u: float) -> "LinkageQSMStepper":
@@ -81,8 +88,7 @@ class LinkageQSMStepper:
         return self._advance(float(u) - self._u, float(u))
 
     def _advance(self, du: float, u_new: float) -> np.ndarray:
-        status = _advance(self._lk, self._wk, self._psi, self._u, du, self._mode, self._T,
-                          self._g_before, self._g_after, self._backup)
+        status = self._step(*self._step_arguments(du))
         if status != ksm.OK:
             api._raise_for(status, self._u, self._lk)
         self._u = u_new
