@@ -211,17 +211,50 @@ def compile_linkage_ksm(variants=()) -> None:
 
 def compile_linkage_qsm(variants=()) -> None:
     """Compile the generic model's statics, then, once the other child has cached the
-    kinematics (or after ``LINKAGE_LOAD_WAIT``), what loading a config runs, the QSM
-    and the derived columns (``linkage_compile_plan``)."""
+    kinematics (``wait_for_sibling``), what loading a config runs, the QSM and the
+    derived columns (``linkage_compile_plan``)."""
     from core.model.linkage import kinematics
 
     plan = linkage_compile_plan()
     first, then = LINKAGE_STAGES["linkage_qsm"]
     _compile_stage(plan, first)
-    deadline = time.monotonic() + LINKAGE_LOAD_WAIT
-    while not is_cached(kinematics.configure) and time.monotonic() < deadline:
-        time.sleep(POLL_SECONDS)
+    wait_for_sibling(kinematics.configure)
     _compile_stage(plan, then)
+
+
+#: Environment variable: the process id of the child started before this one (its sibling).
+SIBLING_ENV = "FINGER_COMPILE_SIBLING"
+
+
+def wait_for_sibling(kernel, timeout: float = LINKAGE_LOAD_WAIT) -> bool:
+    """Wait until ``kernel`` is cached, while the sibling child (``SIBLING_ENV``) that
+    compiles it runs, for at most ``timeout`` seconds; True when it is cached. Without
+    a sibling (one process compiling every task in turn), or once it has exited or
+    died, this process compiles what it then calls itself."""
+    pid = os.environ.get(SIBLING_ENV, "")
+    deadline = time.monotonic() + timeout
+    while not is_cached(kernel):
+        if not (pid.isdigit() and _is_running(int(pid))) or time.monotonic() >= deadline:
+            return False
+        time.sleep(POLL_SECONDS)
+    return True
+
+
+def _is_running(pid: int) -> bool:
+    """Whether process ``pid`` exists and has not exited (a zombie has)."""
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            return f.read().rsplit(b")", 1)[1].split()[0] != b"Z"
+    except FileNotFoundError:
+        return False
+    except OSError:  # no /proc: whether the process exists
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        except PermissionError:
+            pass
+        return True
 
 
 def compile_tasks(tasks, variants) -> None:
@@ -385,9 +418,12 @@ def start_background_compile(variants: list[str], groups=GROUPS, skip=()) -> War
     for slot in sorted({TASKS[t][1] for t in todo}):
         tasks = [t for t in todo if TASKS[t][1] == slot]
         code = f"from core.warmup import compile_tasks; compile_tasks({tasks!r}, {list(variants)!r})"
+        env = {k: v for k, v in os.environ.items() if k != SIBLING_ENV}
+        if warmup.children:  # a task may wait for what the child before compiles
+            env[SIBLING_ENV] = str(warmup.children[-1].process.pid)
         try:
             process = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.DEVNULL,
-                                       stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL)
+                                       stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL, env=env)
         except OSError:
             continue
         warmup.children.append(Child(process, tasks, list(variants)))

@@ -104,6 +104,32 @@ def test_linkage_children_compile_what_a_run_calls(tmp_path):
     assert planned_for_other_types == []
 
 
+def test_a_child_waits_for_its_sibling_only_while_the_sibling_runs(monkeypatch):
+    """The linkage's QSM child waits for the kinematics its sibling compiles: while the
+    sibling runs, until it has exited, and not at all without one (it then compiles
+    them itself instead of waiting ``LINKAGE_LOAD_WAIT`` for nothing)."""
+    import time
+
+    never_cached = njit(lambda x: x)  # no on-disk cache: ``is_cached`` is False
+    monkeypatch.delenv(warmup.SIBLING_ENV, raising=False)
+    t0 = time.monotonic()
+    assert not warmup.wait_for_sibling(never_cached)
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    monkeypatch.setenv(warmup.SIBLING_ENV, str(dead.pid))
+    assert not warmup.wait_for_sibling(never_cached)
+    assert time.monotonic() - t0 < 1.0
+    running = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(1.5)"])
+    monkeypatch.setenv(warmup.SIBLING_ENV, str(running.pid))
+    t0 = time.monotonic()
+    assert not warmup.wait_for_sibling(never_cached, timeout=0.5)  # still running: the timeout
+    assert 0.5 <= time.monotonic() - t0 < 1.4
+    # Once it exits (a zombie: nobody has reaped it yet), the wait ends, long before 30 s.
+    assert not warmup.wait_for_sibling(never_cached, timeout=30.0)
+    assert 1.4 <= time.monotonic() - t0 < 3.0
+    assert running.wait() == 0
+
+
 def test_no_child_for_cached_kernels():
     warmup.compile_ksm_kernels()  # in this process: loads them, or compiles and caches them
     warmup.compile_qsm_kernels(VARIANTS)
