@@ -136,6 +136,19 @@ def _unreferenced_view(context, builder, ty, value):
     return dst._getvalue()
 
 
+def _unreferenced_views(context, builder, ty, value):
+    """LLVM value of the tuple of arrays ``value`` (of type ``ty``) as such views, each."""
+    return context.make_tuple(builder, ty, [
+        _unreferenced_view(context, builder, t, builder.extract_value(value, i)) for i, t in enumerate(ty)])
+
+
+def is_arrays(ty) -> bool:
+    """Whether the numba type ``ty`` is a tuple of arrays (a workspace, a ``Linkage``, a ``Work``)."""
+    from numba import types
+
+    return isinstance(ty, types.BaseTuple) and all(isinstance(t, types.Array) for t in ty)
+
+
 def _compiled_borrowed():
     """numba's ``borrowed`` intrinsic (see ``borrowed`` in the module's names)."""
     from numba import types
@@ -156,11 +169,9 @@ def _compiled_borrowed():
             def codegen(context, builder, sig, args):
                 return _unreferenced_view(context, builder, arrays, args[0])
             return arrays(arrays), codegen
-        if isinstance(arrays, types.BaseTuple) and all(isinstance(t, types.Array) for t in arrays):
+        if is_arrays(arrays):
             def codegen(context, builder, sig, args):
-                views = [_unreferenced_view(context, builder, t, builder.extract_value(args[0], i))
-                         for i, t in enumerate(arrays)]
-                return context.make_tuple(builder, arrays, views)
+                return _unreferenced_views(context, builder, arrays, args[0])
             return arrays(arrays), codegen
         return None
 

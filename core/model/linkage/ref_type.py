@@ -21,12 +21,7 @@ from numba.core.imputils import impl_ret_borrowed
 from numba.core.typing.templates import AttributeTemplate
 from numba.extending import infer_getattr, lower_getattr_generic, register_model
 
-from core.model.jit import _unreferenced_view
-
-
-def is_arrays(ty) -> bool:
-    """Whether the numba type ``ty`` is a tuple of arrays (a ``Linkage`` or a ``Work``)."""
-    return isinstance(ty, types.BaseTuple) and all(isinstance(t, types.Array) for t in ty)
+from core.model.jit import _unreferenced_view, _unreferenced_views
 
 
 class ArraysRef(types.Type):
@@ -86,8 +81,6 @@ def store_ref(context, builder, ty, value):
     """An ``ArraysRef`` to a copy of the tuple ``value`` (of type ``ty``), its arrays
     unreferenced, in a slot of the function's entry block."""
     model = context.data_model_manager[ty]
-    views = context.make_tuple(builder, ty, [
-        _unreferenced_view(context, builder, t, builder.extract_value(value, i)) for i, t in enumerate(ty)])
     slot = cgutils.alloca_once(builder, model.get_data_type())
-    builder.store(model.as_data(builder, views), slot)
+    builder.store(model.as_data(builder, _unreferenced_views(context, builder, ty, value)), slot)
     return slot

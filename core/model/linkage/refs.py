@@ -55,12 +55,12 @@ def _references():
         return _identity, _identity
     from numba.extending import intrinsic
 
-    from .ref_type import ArraysRef, is_arrays, store_ref
+    from .ref_type import ArraysRef, store_ref
 
     def _ref(typingctx, value):
         if isinstance(value, ArraysRef):
             return value(value), lambda context, builder, sig, args: args[0]
-        if not is_arrays(value):
+        if not jit.is_arrays(value):
             return None
         return ArraysRef(value)(value), lambda context, builder, sig, args: store_ref(
             context, builder, value, args[0])
