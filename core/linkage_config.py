@@ -148,7 +148,7 @@ def unclosed_linkage(path) -> la.Linkage:
     of every linkage's: ``core.warmup`` compiles the statics for them while another
     process compiles the kinematics. Raises ConfigError."""
     head = _read_head(str(path), None)
-    return head.reader.compile("linkage", "", head.base, head.sweep, close=False)
+    return head.reader.builder("linkage", "", head.base, head.sweep).linkage()
 
 
 def load_linkage_config(path, text: str | None = None) -> LinkageStudyConfig:
@@ -292,9 +292,11 @@ class _Reader:
             out[name] = {str(p): self.point(v, f"{bkey}.points.{p}") for p, v in pts.items()}
         return out
 
-    def compile(self, name, description, d, sweep, close: bool = True):
-        """The ``CompiledLinkage`` of description ``d``; with ``close`` False, its bare
-        ``Linkage`` (``_Builder.build``)."""
+    def compile(self, name, description, d, sweep) -> CompiledLinkage:
+        return self.builder(name, description, d, sweep).build()
+
+    def builder(self, name, description, d, sweep) -> "_Builder":
+        """The ``_Builder`` of description ``d``, its entries read and checked."""
         bodies = self.bodies(d["bodies"], "linkage.bodies")
         joints = self.joints(d["joints"], "linkage.joints", bodies)
         springs = self.springs(d.get("springs") or {}, "linkage.springs", bodies)
@@ -309,7 +311,7 @@ class _Reader:
                 if c not in joints:
                     self.fail(f"linkage.coordinates[{i}]", f"unknown joint; joints: {', '.join(joints)}", c)
         return _Builder(self, name, description, d, bodies, joints, springs, phalanges, contacts,
-                        actuator, coords, sweep).build(close)
+                        actuator, coords, sweep)
 
     def joints(self, data, key, bodies):
         if not isinstance(data, dict) or not data:
@@ -414,9 +416,18 @@ class _Builder:
         self.phalanges, self.contacts, self.actuator = phalanges, contacts, actuator
         self.coords, self.sweep = coords, sweep
 
-    def build(self, close: bool = True):
-        """The ``CompiledLinkage``, or with ``close`` False the ``Linkage`` before its loops
-        are closed at the rest angles and its stiffness checked."""
+    def build(self) -> CompiledLinkage:
+        lk, body_names, tree, cuts = self._unchecked()
+        return self._checked(lk, body_names, tree, cuts)
+
+    def linkage(self) -> la.Linkage:
+        """The ``Linkage`` before its loops are closed at the rest angles and its
+        stiffness checked (``build`` does both)."""
+        return self._unchecked()[0]
+
+    def _unchecked(self):
+        """(the ``Linkage`` as ``linkage`` gives it, the body names, the tree joints, the
+        cut joints)."""
         body_names = [GROUND] + [b for b in self.bodies if b != GROUND]
         index = {b: i for i, b in enumerate(body_names)}
         tree, cuts, parent_of = self._spanning_tree(body_names)
@@ -426,8 +437,7 @@ class _Builder:
             self.r.fail("linkage.joints", f"the linkage has no mobility: {m} tree joints and "
                                           f"{L} loops leave {n} degrees of freedom", list(self.joints))
         arrays = self._arrays(body_names, index, tree, cuts, parent_of)
-        lk = self._with_coordinates(arrays, tree, n)
-        return self._checked(lk, body_names, tree, cuts) if close else lk
+        return self._with_coordinates(arrays, tree, n), body_names, tree, cuts
 
     # -- topology --
     def _spanning_tree(self, body_names):
