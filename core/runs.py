@@ -646,7 +646,7 @@ def _variant_study(config: StudyConfig, name: str, steps, study: ErrorStudy) -> 
     """The variant error study of ``core.variant_study``, one step at a time (each with
     its own number of timed repeats), into ``study``; records in the order steps x variants."""
     from core.model import ksm
-    from core.model.grid import qsm_run_points
+    from core.model.grid import qsm_steps
     from core.variant_study import run_variant_error_study
 
     p = config.mechanisms[name].design.as_vector()
@@ -655,7 +655,7 @@ def _variant_study(config: StudyConfig, name: str, steps, study: ErrorStudy) -> 
     t0 = time.perf_counter()
     study.variant_records = []
     for step in steps:
-        repeats = variant_timing_repeats(qsm_run_points(config.sweep.rho0_start, config.sweep.rho0_stop, [step]) - 1)
+        repeats = variant_timing_repeats(qsm_steps(config.sweep.rho0_start, config.sweep.rho0_stop, step))
         records, _ = _model_call(config, name, "qsm variants", run_variant_error_study, p,
                                  config.sweep.rho0_start, config.sweep.rho0_stop, [step],
                                  study.variants, repeats=repeats, references=references)
